@@ -11,15 +11,13 @@ import argparse
 import importlib
 import sys
 
+from robot_agent.commands import CommandError
+
 # Subcommand modules, in the order ``mirrax --help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
     "robot_agent.commands.model",
     "robot_agent.commands.analyze",
 )
-
-
-class CommandError(Exception):
-    """A user-facing failure: printed as one line on stderr, exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,5 @@
+"""Subcommands of ``mirrax``: one module each, registered by robot_agent.cli."""
+
+
+class CommandError(Exception):
+    """A user-facing failure: printed as one line on stderr, exit code 2."""

@@ -140,7 +140,9 @@ def counter_mass_per_leg(desc: RobotDescription, phi1: float, phi2: float, paylo
 
     With S the first moment and M the mass of the robot, q1 + q2 the mounts and c = F_r, the CoM
     (S + m (q1 + q2)) / (M + 2 m) = c is linear in m: m (q1 + q2 - 2c) = c M - S, solved in the
-    least-squares sense (exact when the offset lies along q1 + q2 - 2c, as at the U).
+    least-squares sense (exact when the offset lies along q1 + q2 - 2c, as at the U). Where
+    q1 + q2 = 2c (the straight line) equal masses cannot move the CoM relative to F_r and the
+    minimum-norm answer, 0, is returned; a negative answer (mass needed on the other side) is 0 too.
     """
     masses = point_masses(desc, phi1, phi2, payload_kg)
     total = sum(pm.mass for pm in masses)
@@ -151,7 +153,7 @@ def counter_mass_per_leg(desc: RobotDescription, phi1: float, phi2: float, paylo
     lever = q - 2 * c
     denom = float(lever @ lever)
     if denom < 1e-12:
-        raise ValueError("the leg ends are balanced about F_r here; counter-mass cannot move the CoM")
+        return 0.0
     return max(0.0, float(lever @ (c * total - first_moment)) / denom)
 
 

@@ -1,0 +1,1 @@
+"""Offline analyses that write files (figures, tables) from the pure model."""
