@@ -1,0 +1,1 @@
+"""The simulated facility and the robot's sensor models (world, ray casting, LiDAR, gamma)."""
