@@ -1,0 +1,119 @@
+"""``mirrax servo-emulator``: serve emulated XM430 servos on a pty so the agent runs with no robot.
+
+    mirrax servo-emulator --link /tmp/mirrax-servos [--ids 1-8] [--baud 1000000]
+
+creates a pseudo-terminal, links its slave at ``--link``, and serves Protocol 2.0 there until
+SIGINT or SIGTERM; then it removes the link. Point the agent at ``dynamixel:/tmp/mirrax-servos``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from robot_agent.description import DescriptionError, load_description
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _format_ids(ids: list[int]) -> str:
+    runs: list[str] = []
+    start = prev = ids[0]
+    for i in ids[1:] + [None]:  # type: ignore[list-item]
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        runs.append(f"{start}-{prev}" if prev != start else f"{start}")
+        if i is not None:
+            start = prev = i
+    return ",".join(runs)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "servo-emulator",
+        help="serve emulated Dynamixel XM430 servos on a pty (no robot needed)",
+        description="Serve emulated Dynamixel XM430-W350-T servos (Protocol 2.0) on a pseudo-terminal "
+        "linked at --link, until interrupted.",
+    )
+    p.add_argument("--link", required=True, type=Path, help="path of the symlink to create for the pty")
+    p.add_argument("--ids", default=None, help="servo ids to serve, e.g. 1-8 or 1,2,5-8 (default: the description's)")
+    p.add_argument("--baud", type=int, default=None, help="baud rate to serve at (default: the description's)")
+    p.add_argument("--description", type=Path, default=None, help="robot description TOML (default: assets/mirrax.toml)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
+    from robot_agent.commands import CommandError
+    from robot_agent.servos.emulator import BAUD_CODES, BusEmulator, EmulatorError, parse_ids
+
+    try:
+        desc = load_description(args.description)
+    except DescriptionError as exc:
+        raise CommandError(str(exc)) from None
+    try:
+        ids = parse_ids(args.ids) if args.ids else sorted(j.id for j in desc.servos.joints)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    baud = args.baud or desc.servos.baud
+    if baud not in BAUD_CODES:
+        raise CommandError(f"baud {baud} is not an XM430 rate ({', '.join(map(str, sorted(BAUD_CODES)))})")
+    link = Path(args.link)
+    if not link.parent.is_dir():
+        raise CommandError(f"cannot link at {link}: {link.parent} is not a directory")
+    emu = BusEmulator(desc, ids, link=link, baud=baud)
+    try:
+        emu.start()
+    except (EmulatorError, OSError) as exc:
+        emu.stop()
+        raise CommandError(f"cannot start: {exc}") from None
+
+    stop = stop or threading.Event()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in SIGNALS:
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        print(
+            f"mirrax servo-emulator: serving {len(ids)} x {desc.servos.model} (model {desc.servos.model_number}) "
+            f"ids {_format_ids(ids)} at {baud} baud on {emu.port}, linked at {link}",
+            flush=True,
+        )
+        print(f"mirrax servo-emulator: connect with dynamixel:{link}?baud={baud}; Ctrl-C to stop", flush=True)
+        if ready is not None:
+            ready.set()
+        while not stop.wait(0.2):
+            pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        emu.stop()
+        st = emu.stats
+        print(
+            f"mirrax servo-emulator: stopped after {st.packets} packets ({st.rx_bytes} bytes in, {st.tx_bytes} out, "
+            f"{st.crc_errors} CRC errors); removed {link}",
+            flush=True,
+        )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run this one subcommand without the rest of the ``mirrax`` CLI (used by the benchmark)."""
+    from robot_agent.commands import CommandError
+
+    parser = argparse.ArgumentParser(prog="mirrax")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(["servo-emulator", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except CommandError as exc:
+        print(f"mirrax servo-emulator: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

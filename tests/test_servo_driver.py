@@ -1,0 +1,341 @@
+"""The real driver (DynamixelBus on dynamixel-sdk) against the emulator over a pty."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from robot_agent.servos import (
+    BusStatus,
+    BusUrlError,
+    GoalError,
+    HardwareError,
+    ServoFault,
+    ServoTimeoutError,
+    open_bus,
+)
+from robot_agent.servos.dynamixel import DynamixelBus
+from robot_agent.servos.emulator import BusEmulator
+
+RECONNECT_S = 0.05
+UNIT = 0.229 * 2 * math.pi / 60  # rad/s per velocity unit
+TICK = 2 * math.pi / 4096  # rad per tick
+
+
+@pytest.fixture
+def link(tmp_path: Path) -> Path:
+    return tmp_path / "servos"
+
+
+@pytest.fixture
+def emu(desc, link: Path) -> Iterator[BusEmulator]:  # noqa: ANN001
+    e = BusEmulator(desc, link=link).start()
+    yield e
+    e.stop()
+
+
+@pytest.fixture
+def bus(desc, emu: BusEmulator, link: Path) -> Iterator[DynamixelBus]:  # noqa: ANN001
+    b = DynamixelBus(desc, str(link), reconnect_interval_s=RECONNECT_S)
+    yield b
+    b.close()
+
+
+def until(pred, timeout: float = 2.0, step: float = 0.01) -> bool:  # noqa: ANN001
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return pred()
+
+
+def test_connect_configures_modes_and_velocity_limits(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    assert bus.health().status == BusStatus.OK
+    for j in desc.servos.joints:
+        assert emu.get(j.id, "operating_mode") == j.mode
+    w = desc.wheel_rate_limit
+    assert [emu.get(i, "velocity_limit") for i in (1, 2, 3, 4)] == [math.ceil(w / 3 / UNIT)] * 4 == [177] * 4
+    assert emu.get(5, "velocity_limit") == math.ceil(desc.limits.leg_rate * 3 / UNIT) == 188
+    assert emu.get(7, "velocity_limit") == math.ceil(math.radians(desc.limits.pan_tilt_rate_deg) / UNIT) == 44
+    assert bus.url == "dynamixel:" + str(emu.link) + "?baud=1000000"
+
+
+def test_goals_arrive_with_units_and_gearing(bus: DynamixelBus, emu: BusEmulator) -> None:
+    res = bus.write_goals({"wheel_1": 3.0, "wheel_2": -3.0, "leg_1": 1.0, "leg_2": -1.0, "pan": 0.5, "tilt": -0.25})
+    assert res.clamped == () and res.skipped == {} and res.status == BusStatus.OK
+    bus.read_all()  # a request/response after the sync writes: the emulator has handled them
+    # wheel = 3 x servo: 3 rad/s at the wheel is 1 rad/s at the servo
+    assert emu.get(1, "goal_velocity") == round(1.0 / UNIT) == 42
+    assert emu.get(2, "goal_velocity") == -42
+    # leg = servo / 3: 1 rad at the joint is 3 rad at the servo (extended position, zero at 0)
+    assert emu.get(5, "goal_position") == round(3.0 / TICK) == 1956
+    assert emu.get(6, "goal_position") == -1956
+    # pan/tilt: 1:1, position mode, joint zero at the centre tick 2048
+    assert emu.get(7, "goal_position") == 2048 + round(0.5 / TICK) == 2374
+    assert emu.get(8, "goal_position") == 2048 - round(0.25 / TICK) == 1885
+
+
+def test_homing_offsets_shift_position_goals_and_readings(desc, emu: BusEmulator, link: Path) -> None:  # noqa: ANN001
+    with DynamixelBus(desc, str(link), homing={"leg_1": 100, "pan": -48}) as b:
+        b.write_goals({"leg_1": 1.0, "pan": 0.0})
+        emu.set_shaft(6, 500)
+        states = b.read_all()
+        assert emu.get(5, "goal_position") == 1956 + 100
+        assert emu.get(7, "goal_position") == 2048 - 48
+        # torque off, shaft where it was: leg_1 reads (0 - 100) ticks at the servo, / 3 at the joint
+        assert states["leg_1"].position == pytest.approx(-100 * TICK / 3)
+        assert states["leg_2"].position == pytest.approx(500 * TICK / 3)
+        # pan rests at the turn's centre (tick 2048); with homing -48 that reads +48 ticks
+        assert states["pan"].position == pytest.approx((2048 - (2048 - 48)) * TICK)
+    with pytest.raises(ValueError, match="unknown joints"):
+        DynamixelBus(desc, str(link), homing={"arm_lift": 1}, connect=False)
+
+
+def test_present_states_come_back_converted(bus: DynamixelBus, emu: BusEmulator) -> None:
+    emu.set_load_current(1, 100)
+    emu.set_shaft(5, 3000)
+    assert bus.set_torque(True, ["wheel_1"]).done == ("wheel_1",)
+    bus.write_goals({"wheel_1": 3.0})
+    assert until(lambda: emu.get(1, "present_velocity") == 42)
+    s = bus.read_all()
+    w = s["wheel_1"]
+    assert w.fresh and w.fault == ServoFault.OK and w.torque
+    assert w.velocity == pytest.approx(42 * UNIT * 3)  # 3.0216 rad/s at the wheel
+    assert w.current == pytest.approx(100 * 2.69e-3)  # 0.269 A
+    assert w.voltage == pytest.approx(14.8)
+    assert w.temperature == 30.0
+    assert w.position == pytest.approx(emu.get(1, "present_position") * TICK * 3, abs=2 * TICK * 3)
+    assert s["leg_1"].position == pytest.approx(3000 * TICK / 3)  # 0.767 rad
+    assert s["leg_1"].current == 0.0 and not s["leg_1"].torque
+
+
+def test_legs_move_at_their_rate_limit(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    assert bus.set_torque(True, ["leg_1"]).done == ("leg_1",)
+    bus.write_goals({"leg_1": 2.0})
+    t0 = time.monotonic()
+    time.sleep(0.3)
+    s = bus.read_all()["leg_1"]
+    dt = s.stamp - t0
+    # the Velocity Limit the driver set (188 units) is the joint's 1.5 rad/s, and a bit
+    assert 0 < s.position <= 188 * UNIT / 3 * dt + 3 * TICK
+    assert s.position >= 0.8 * desc.limits.leg_rate * (dt - 0.05)
+    assert s.velocity == pytest.approx(188 * UNIT / 3, rel=0.05)
+
+
+def test_out_of_range_goals_are_clamped_and_reported(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    w = desc.wheel_rate_limit
+    res = bus.write_goals({"wheel_1": 20.0, "wheel_2": -20.0, "leg_1": 5.0, "leg_2": 1.0, "pan": math.pi, "tilt": 2.0})
+    by = {c.joint: c for c in res.clamped}
+    assert set(by) == {"wheel_1", "wheel_2", "leg_1", "leg_2", "pan", "tilt"}
+    assert by["wheel_1"].applied == pytest.approx(w) and by["wheel_2"].applied == pytest.approx(-w)
+    assert (by["leg_1"].applied, by["leg_2"].applied) == (3.2, 0.1)
+    assert by["tilt"].applied == pytest.approx(math.pi / 2)
+    # pan +180 deg is tick 4096, one past the position-mode range: clamped to 4095 as well
+    assert by["pan"].applied == pytest.approx(2047 * TICK)
+    assert any(r.startswith("wheel_1 goal 20 rad/s clamped to 12.68 rad/s") for r in res.reports)
+    bus.read_all()
+    assert emu.get(1, "goal_velocity") == round(w / 3 / UNIT) == 176
+    assert emu.get(2, "goal_velocity") == -176
+    assert emu.get(5, "goal_position") == round(3.2 * 3 / TICK) == 6258
+    assert emu.get(6, "goal_position") == round(0.1 * 3 / TICK) == 196
+    assert emu.get(7, "goal_position") == 4095
+    assert emu.get(8, "goal_position") == 2048 + 1024
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_nan_and_inf_goals_are_refused_and_nothing_is_sent(bus: DynamixelBus, emu: BusEmulator, bad: float) -> None:
+    bus.write_goals({"wheel_1": 1.5})
+    bus.read_all()
+    packets = emu.stats.packets
+    with pytest.raises(GoalError) as info:
+        bus.write_goals({"wheel_1": 3.0, "leg_2": bad})
+    msg = str(info.value)
+    assert "leg_2" in msg and "\n" not in msg and "nothing sent" in msg
+    assert isinstance(info.value, ValueError)
+    assert emu.stats.packets == packets
+    assert emu.get(1, "goal_velocity") == round(0.5 / UNIT) == 21
+    with pytest.raises(GoalError, match="unknown servo joint 'arm_lift'"):
+        bus.write_goals({"arm_lift": 0.1})
+
+
+def test_overload_torques_off_until_reboot(bus: DynamixelBus, emu: BusEmulator) -> None:
+    assert bus.set_torque(True).done == bus.joints
+    assert emu.get(5, "torque_enable") == 1
+    emu.inject_fault(5, HardwareError.OVERLOAD)
+    states = bus.read_all()
+    leg = states["leg_1"]
+    assert leg.fault == ServoFault.HARDWARE_ERROR and leg.hardware_error == HardwareError.OVERLOAD and not leg.torque
+    assert leg.fresh  # still read: its state is still worth knowing
+    h = bus.health()
+    assert h.status == BusStatus.DEGRADED
+    assert h.faults == ["leg_1: servo 'leg_1' (id 5): hardware error (overload); torque off until reboot"]
+    assert emu.get(5, "torque_enable") == 0
+    # refused torque, goals skipped, the others unaffected
+    r = bus.set_torque(True, ["leg_1", "leg_2"])
+    assert r.done == ("leg_2",) and "reboot first" in r.refused["leg_1"]
+    w = bus.write_goals({"leg_1": 1.0, "leg_2": -1.0})
+    assert "leg_1" in w.skipped and w.sent == {"leg_2": -1.0}
+    bus.read_all()
+    assert emu.get(5, "torque_enable") == 0 and emu.get(5, "goal_position") != 1956
+    assert emu.get(6, "goal_position") == -1956
+    # only an explicit reboot brings it back (torque off after it)
+    rb = bus.reboot(["leg_1"])
+    assert rb.done == ("leg_1",) and rb.refused == {}
+    assert emu.get(5, "hardware_error_status") == 0
+    s = bus.read_all()["leg_1"]
+    assert s.fault == ServoFault.OK and s.hardware_error == HardwareError.NONE and not s.torque
+    assert bus.health().status == BusStatus.OK
+    assert bus.set_torque(True, ["leg_1"]).done == ("leg_1",)
+    assert emu.get(5, "torque_enable") == 1
+
+
+def test_voltage_error_is_torqued_off_by_the_driver(bus: DynamixelBus, emu: BusEmulator) -> None:
+    bus.set_torque(True, ["pan"])
+    emu.inject_fault(7, HardwareError.INPUT_VOLTAGE)  # not in the servo's Shutdown mask
+    assert emu.get(7, "torque_enable") == 1
+    s = bus.read_all()["pan"]
+    assert s.fault == ServoFault.HARDWARE_ERROR and s.hardware_error == HardwareError.INPUT_VOLTAGE
+    assert s.voltage == pytest.approx(9.4)
+    assert emu.get(7, "torque_enable") == 0  # the driver did it
+
+
+def test_persistent_overheating_comes_back_after_reboot(bus: DynamixelBus, emu: BusEmulator) -> None:
+    emu.inject_fault(8, HardwareError.OVERHEATING, persistent=True)
+    assert bus.read_all()["tilt"].temperature == 85.0
+    r = bus.reboot(["tilt"])
+    assert r.done == () and "overheating" in r.refused["tilt"]
+    assert bus.read_all()["tilt"].fault == ServoFault.HARDWARE_ERROR
+
+
+def test_crc_corrupted_reply_is_retried(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    emu.set_shaft(3, 1234)
+    before = dict(bus.health().counters)
+    emu.corrupt_replies(1, ids=[3])
+    states = bus.read_all()
+    after = bus.health().counters
+    assert all(s.fresh and s.fault == ServoFault.OK for s in states.values())
+    assert states["wheel_3"].position == pytest.approx(1234 * TICK * 3)
+    assert after["crc_errors"] - before["crc_errors"] == 1
+    assert after["retries"] - before["retries"] == 1
+    assert emu.stats.corrupted == 1
+    # more corrupt replies than retries: that servo is reported, the rest still read
+    emu.corrupt_replies(desc.servos.max_retries + 1, ids=[3])
+    states = bus.read_all()
+    assert states["wheel_3"].fault == ServoFault.NO_REPLY and not states["wheel_3"].fresh
+    assert "servo 'wheel_3' (id 3) did not answer the state read within 20 ms (4 attempts)" in bus.health().faults[0]
+    assert all(s.fresh for n, s in states.items() if n != "wheel_3")
+    # it is probed again and comes back by itself
+    assert until(lambda: bus.read_all()["wheel_3"].fault == ServoFault.OK, timeout=1.0)
+
+
+def test_missing_id_times_out_with_a_clear_error(desc, link: Path) -> None:  # noqa: ANN001
+    with BusEmulator(desc, ids=range(1, 8), link=link):
+        with pytest.raises(ServoTimeoutError, match=r"servo 'tilt' \(id 8\) did not answer .* within 20 ms \(4 attempts\)"):
+            DynamixelBus(desc, str(link), strict=True)
+        with DynamixelBus(desc, str(link), reconnect_interval_s=10.0) as b:
+            h = b.health()
+            assert h.status == BusStatus.DEGRADED and h.servos["tilt"].fault == ServoFault.NO_REPLY
+            assert [n for n, s in h.servos.items() if s.fault != ServoFault.OK] == ["tilt"]
+            t0 = time.perf_counter()
+            with pytest.raises(ServoTimeoutError) as info:
+                b.ping("tilt")
+            elapsed = time.perf_counter() - t0
+            assert "servo 'tilt' (id 8) did not answer ping within 20 ms (4 attempts" in str(info.value)
+            assert 4 * 0.020 <= elapsed < 0.5
+            assert b.ping("pan") == 1020
+            # the cycle leaves it out, so one missing servo does not cost a timeout every cycle
+            t0 = time.perf_counter()
+            states = b.read_all()
+            assert time.perf_counter() - t0 < 0.015
+            assert states["tilt"].fault == ServoFault.NO_REPLY and states["pan"].fresh
+
+
+def test_servo_going_silent_and_coming_back(bus: DynamixelBus, emu: BusEmulator) -> None:
+    emu.set_silent(4)
+    s = bus.read_all()
+    assert s["wheel_4"].fault == ServoFault.NO_REPLY and not s["wheel_4"].fresh
+    assert bus.health().status == BusStatus.DEGRADED
+    assert "wheel_4" in bus.write_goals({"wheel_4": 1.0}).skipped
+    emu.set_silent(4, False)
+    assert until(lambda: bus.read_all()["wheel_4"].fault == ServoFault.OK, timeout=1.0)
+    assert bus.health().status == BusStatus.OK
+
+
+def test_lost_bus_safe_state_and_reconnect(desc, emu: BusEmulator, bus: DynamixelBus, link: Path) -> None:  # noqa: ANN001
+    bus.set_torque(True)
+    bus.write_goals({"wheel_1": 3.0, "wheel_2": 3.0, "leg_1": 0.5})
+    bus.read_all()
+    assert emu.get(1, "goal_velocity") == 42
+    # every servo goes quiet, the port stays: no replies -> LOST, and the wheel stop reaches them
+    for i in range(1, 9):
+        emu.set_silent(i)
+    states = bus.read_all()
+    assert all(s.fault == ServoFault.BUS_LOST and not s.fresh for s in states.values())
+    h = bus.health()
+    assert h.status == BusStatus.LOST and "no servo answered" in h.message and "wheel stop attempted" in h.message
+    assert until(lambda: emu.get(1, "goal_velocity") == 0 and emu.get(2, "goal_velocity") == 0)
+    assert emu.get(5, "goal_position") == round(0.5 * 3 / TICK) == 978  # legs hold their last goal
+    for i in range(1, 9):
+        emu.set_silent(i, False)
+    assert until(lambda: bus.read_all()["wheel_1"].fresh, timeout=1.0)
+    assert bus.health().status == BusStatus.OK and bus.health().counters["reconnects"] == 1
+    # now the port itself disappears
+    emu.stop()
+    assert not link.exists()
+    states = bus.read_all()
+    assert all(s.fault == ServoFault.BUS_LOST for s in states.values())
+    assert states["wheel_1"].position == pytest.approx(bus.read_all()["wheel_1"].position)  # last known value
+    assert bus.health().status == BusStatus.LOST
+    w = bus.write_goals({"wheel_1": 1.0, "leg_1": 9.0})  # never raises; clamps still reported
+    assert w.status == BusStatus.LOST and w.sent == {} and [c.joint for c in w.clamped] == ["leg_1"]
+    assert bus.set_torque(False).refused["wheel_1"] == "bus lost"
+    time.sleep(2 * RECONNECT_S)
+    assert bus.read_all()["wheel_1"].fault == ServoFault.BUS_LOST
+    assert "cannot open" in bus.health().message
+    # a new emulator at the same path: the driver reconnects and configures it
+    with BusEmulator(desc, link=link) as emu2:
+        assert until(lambda: bus.read_all()["wheel_1"].fresh, timeout=1.0)
+        h = bus.health()
+        assert h.status == BusStatus.OK and h.counters["reconnects"] == 2 and h.counters["losses"] == 2
+        assert emu2.get(5, "operating_mode") == 4 and emu2.get(1, "velocity_limit") == 177
+        assert emu2.get(1, "goal_velocity") == 0  # wheels zeroed on reconnect
+        assert not bus.read_all()["wheel_1"].torque  # a fresh servo: torque as it reports it (off)
+        bus.write_goals({"wheel_1": 3.0})
+        bus.read_all()
+        assert emu2.get(1, "goal_velocity") == 42
+
+
+def test_absent_port_at_start_then_appears(desc, link: Path) -> None:  # noqa: ANN001
+    with DynamixelBus(desc, str(link), reconnect_interval_s=RECONNECT_S) as b:
+        h = b.health()
+        assert h.status == BusStatus.LOST and f"cannot open {link}" in h.message
+        assert all(s.fault == ServoFault.BUS_LOST for s in h.servos.values())
+        assert all(math.isnan(s.position) and not s.fresh for s in b.read_all().values())
+        with BusEmulator(desc, link=link):
+            assert until(lambda: b.read_all()["pan"].fresh, timeout=1.0)
+            assert b.health().status == BusStatus.OK
+
+
+def test_open_bus_urls(desc, emu: BusEmulator, link: Path) -> None:  # noqa: ANN001
+    with open_bus(f"dynamixel:{link}?baud=1000000", desc) as b:
+        assert isinstance(b, DynamixelBus) and b.baud == 1_000_000 and b.health().status == BusStatus.OK
+    with pytest.raises(BusUrlError, match="baud 1234 is not a rate the Dynamixel SDK can set"):
+        open_bus(f"dynamixel:{link}?baud=1234", desc)
+    with open_bus(f"dynamixel:{link}?baud=57600", desc, reconnect_interval_s=10.0) as b:
+        h = b.health()
+        assert h.status == BusStatus.LOST and "at 57600 baud" in h.message
+
+
+def test_values_needing_byte_stuffing_are_never_sent_raw(bus: DynamixelBus, emu: BusEmulator) -> None:
+    """dynamixel-sdk 4.1 sends instructions unstuffed; a goal encoding as FF FF FD would put a
+    header on the bus. Clamped goals never do; a hold goal from a strange position is refused."""
+    emu.set_shaft(5, -131073)  # present position FF FF FD FF
+    r = bus.set_torque(True, ["leg_1"])
+    assert r.done == () and "byte stuffing" in r.refused["leg_1"]
+    assert emu.get(5, "torque_enable") == 0
+    assert bus.read_all()["leg_1"].position == pytest.approx(-131073 * TICK / 3)

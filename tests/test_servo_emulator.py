@@ -1,0 +1,332 @@
+"""The bus emulator, driven by the raw dynamixel-sdk over a real pty, as a USB adapter would be."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from dynamixel_sdk import (
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupBulkRead,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+
+from robot_agent.servos.emulator import BusEmulator, EmulatorError, control_table, parse_ids
+from robot_agent.servos.protocol import HardwareError, Instruction, encode_instruction, read_params
+from robot_agent.servos.units import to_signed, to_unsigned
+
+REPO = Path(__file__).resolve().parent.parent
+ACCESS, DATA_RANGE, DATA_LENGTH, CRC_ERROR, INSTRUCTION_ERROR, ALERT = 7, 4, 5, 3, 2, 0x80
+
+
+@pytest.fixture
+def emu(desc, tmp_path: Path) -> Iterator[BusEmulator]:  # noqa: ANN001
+    e = BusEmulator(desc, link=tmp_path / "dxl").start()
+    yield e
+    e.stop()
+
+
+@pytest.fixture
+def sdk(emu: BusEmulator, desc) -> Iterator[tuple[PortHandler, PacketHandler]]:  # noqa: ANN001
+    port = PortHandler(emu.path)
+    assert port.setBaudRate(desc.servos.baud)  # opens the pty at 1 Mbps: a standard termios rate
+    yield port, PacketHandler(desc.servos.protocol)
+    port.closePort()
+
+
+def reg(desc, name: str) -> int:  # noqa: ANN001
+    return desc.servos.control_table[name][0]
+
+
+def test_link_points_at_the_pty_and_is_removed(desc, tmp_path: Path) -> None:  # noqa: ANN001
+    link = tmp_path / "servos"
+    with BusEmulator(desc, link=link) as e:
+        assert link.is_symlink() and os.readlink(link) == e.port
+        assert e.port.startswith("/dev/pts/")
+    assert not link.exists() and not link.is_symlink()
+    (tmp_path / "plain").write_text("x")
+    with pytest.raises(EmulatorError, match="not a symlink"):
+        BusEmulator(desc, link=tmp_path / "plain").start()
+
+
+def test_control_table_matches_description(desc) -> None:  # noqa: ANN001
+    table = control_table(desc)
+    for name, (addr, size) in desc.servos.control_table.items():
+        assert (table[name].address, table[name].size) == (addr, size)
+    assert table["model_number"].initial == 1020
+    assert parse_ids("1-3,7") == [1, 2, 3, 7]
+    with pytest.raises(ValueError, match="bad id"):
+        parse_ids("3-1")
+
+
+def test_ping_every_id_model_1020(emu: BusEmulator, sdk) -> None:  # noqa: ANN001
+    port, ph = sdk
+    for dxl_id in range(1, 9):
+        assert ph.ping(port, dxl_id) == (1020, COMM_SUCCESS, 0)
+    assert emu.stats.by_instruction["PING"] == 8
+    assert emu.stats.replies == 8
+
+
+def test_unknown_id_times_out(emu: BusEmulator, sdk) -> None:  # noqa: ANN001
+    port, ph = sdk
+    t0 = time.perf_counter()
+    model, result, _ = ph.ping(port, 9)
+    elapsed = time.perf_counter() - t0
+    assert (model, result) == (0, COMM_RX_TIMEOUT)
+    assert 0.02 < elapsed < 0.2  # the SDK's own 2 x 16 ms + 2 ms
+    assert emu.stats.replies == 0
+
+
+def test_read_write_and_motion(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    assert ph.read2ByteTxRx(port, 1, reg(desc, "model_number")) == (1020, COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 3, 8) == (3, COMM_SUCCESS, 0)  # Baud Rate code 3 = 1 Mbps
+    assert ph.read1ByteTxRx(port, 3, 7) == (3, COMM_SUCCESS, 0)  # ID
+    assert ph.read2ByteTxRx(port, 2, reg(desc, "present_input_voltage")) == (148, COMM_SUCCESS, 0)  # 14.8 V
+    # position mode (the XM430 default): torque on, goal 1000 ticks, it gets there
+    assert ph.write4ByteTxRx(port, 7, reg(desc, "goal_position"), 1000) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 7, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
+    deadline = time.monotonic() + 2.0
+    pos = None
+    while time.monotonic() < deadline:
+        pos, res, _ = ph.read4ByteTxRx(port, 7, reg(desc, "present_position"))
+        if pos == 1000:
+            break
+        time.sleep(0.02)
+    assert pos == 1000
+    moving, _, _ = ph.read1ByteTxRx(port, 7, reg(desc, "moving"))
+    assert moving == 0
+
+
+def test_status_errors_access_range_length(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    mode = reg(desc, "operating_mode")
+    assert ph.write1ByteTxRx(port, 1, mode, 1) == (COMM_SUCCESS, 0)  # torque off: EEPROM writable
+    assert ph.write1ByteTxRx(port, 1, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, mode, 4) == (COMM_SUCCESS, ACCESS)  # torque on: refused
+    assert ph.read1ByteTxRx(port, 1, mode) == (1, COMM_SUCCESS, 0)
+    # Goal Velocity beyond Velocity Limit (350 by default): data range error, not applied
+    gv = reg(desc, "goal_velocity")
+    assert ph.write4ByteTxRx(port, 1, gv, 351) == (COMM_SUCCESS, DATA_RANGE)
+    assert ph.write4ByteTxRx(port, 1, gv, to_unsigned(-350, 4)) == (COMM_SUCCESS, 0)
+    assert to_signed(ph.read4ByteTxRx(port, 1, gv)[0], 4) == -350
+    assert ph.write1ByteTxRx(port, 1, mode - 0, 2) == (COMM_SUCCESS, ACCESS)  # still torque on
+    assert ph.write4ByteTxRx(port, 1, reg(desc, "present_position"), 5) == (COMM_SUCCESS, ACCESS)  # read-only
+    assert ph.write2ByteTxRx(port, 1, gv + 1, 7) == (COMM_SUCCESS, DATA_LENGTH)  # half a register
+    assert ph.write1ByteTxRx(port, 1, 14, 0) == (COMM_SUCCESS, ACCESS)  # reserved address
+    # an instruction the emulator does not do
+    assert ph.factoryReset(port, 1, 0x02) == (COMM_SUCCESS, INSTRUCTION_ERROR)
+
+
+def test_sync_write_and_sync_read(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    gp, size = desc.servos.control_table["goal_position"]
+    for dxl_id in (5, 6):  # extended position, so negative goals are legal
+        assert ph.write1ByteTxRx(port, dxl_id, reg(desc, "operating_mode"), 4) == (COMM_SUCCESS, 0)
+    goals = {5: -131073, 6: 1956, 7: 2048, 8: 4095}  # -131073 is FF FF FD FF on the wire
+    sw = GroupSyncWrite(port, ph, gp, size)
+    for dxl_id, v in goals.items():
+        assert sw.addParam(dxl_id, list(to_unsigned(v, 4).to_bytes(4, "little")))
+    assert sw.txPacket() == COMM_SUCCESS
+    sr = GroupSyncRead(port, ph, gp, size)
+    for dxl_id in goals:
+        sr.addParam(dxl_id)
+    assert sr.txRxPacket() == COMM_SUCCESS
+    assert {i: to_signed(sr.getData(i, gp, size), 4) for i in goals} == goals
+    for i in goals:
+        assert emu.get(i, "goal_position") == goals[i]
+    # one contiguous state block for all eight
+    first = reg(desc, "present_current")
+    length = reg(desc, "present_temperature") + 1 - first
+    assert length == 21
+    block = GroupSyncRead(port, ph, first, length)
+    for i in range(1, 9):
+        block.addParam(i)
+    assert block.txRxPacket() == COMM_SUCCESS
+    assert [block.getData(i, reg(desc, "present_temperature"), 1) for i in range(1, 9)] == [30] * 8
+    assert [block.getData(i, reg(desc, "present_input_voltage"), 2) for i in range(1, 9)] == [148] * 8
+    assert emu.stats.by_instruction["SYNC_READ"] == 2 and emu.stats.by_instruction["SYNC_WRITE"] == 1
+
+
+def test_sync_write_out_of_range_is_ignored(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    gp, size = desc.servos.control_table["goal_position"]
+    sw = GroupSyncWrite(port, ph, gp, size)
+    sw.addParam(7, list((5000).to_bytes(4, "little")))  # position mode: 0..4095
+    sw.addParam(8, list((100).to_bytes(4, "little")))
+    assert sw.txPacket() == COMM_SUCCESS
+    assert ph.read4ByteTxRx(port, 8, gp)[0] == 100
+    assert ph.read4ByteTxRx(port, 7, gp)[0] == 0
+
+
+def test_bulk_read(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    emu.set_load_current(3, 7)
+    assert ph.write1ByteTxRx(port, 3, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
+    br = GroupBulkRead(port, ph)
+    assert br.addParam(1, reg(desc, "model_number"), 2)
+    assert br.addParam(2, reg(desc, "present_temperature"), 1)
+    assert br.addParam(3, reg(desc, "present_current"), 2)
+    assert br.addParam(4, reg(desc, "velocity_limit"), 4)
+    assert br.txRxPacket() == COMM_SUCCESS
+    assert br.getData(1, reg(desc, "model_number"), 2) == 1020
+    assert br.getData(2, reg(desc, "present_temperature"), 1) == 30
+    assert br.getData(3, reg(desc, "present_current"), 2) == 7
+    assert br.getData(4, reg(desc, "velocity_limit"), 4) == 350
+
+
+def test_crc_error_status_and_garbage(emu: BusEmulator, sdk) -> None:  # noqa: ANN001
+    port, ph = sdk
+    bad = bytearray(encode_instruction(2, Instruction.READ, read_params(132, 4)))
+    bad[-1] ^= 0x01
+    port.writePort(b"\x00\x13\xff\xff" + bytes(bad))  # garbage first, then a corrupt read
+    port.setPacketTimeout(11)
+    rx, result = ph.rxPacket(port, False)
+    assert result == COMM_SUCCESS
+    assert (rx[4], rx[7], rx[8]) == (2, 0x55, CRC_ERROR)
+    assert emu.stats.crc_errors == 1
+    # the bus still works right after
+    assert ph.ping(port, 2) == (1020, COMM_SUCCESS, 0)
+    # a corrupt packet for an id nobody serves gets no answer
+    bad9 = bytearray(encode_instruction(9, Instruction.PING))
+    bad9[-2] ^= 0xFF
+    port.writePort(bytes(bad9))
+    port.setPacketTimeout(11)
+    assert ph.rxPacket(port, False)[1] == COMM_RX_TIMEOUT
+
+
+def test_reply_corruption_and_drop_injection(emu: BusEmulator, sdk) -> None:  # noqa: ANN001
+    port, ph = sdk
+    emu.corrupt_replies(1, ids=[4])
+    assert ph.ping(port, 3) == (1020, COMM_SUCCESS, 0)  # not id 4: untouched
+    assert ph.ping(port, 4)[1] == COMM_RX_CORRUPT
+    assert ph.ping(port, 4) == (1020, COMM_SUCCESS, 0)
+    emu.drop_replies(2)
+    assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
+    assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
+    assert ph.ping(port, 1) == (1020, COMM_SUCCESS, 0)
+    assert (emu.stats.corrupted, emu.stats.dropped) == (1, 2)
+    emu.set_silent(6)
+    assert ph.ping(port, 6)[1] == COMM_RX_TIMEOUT
+    emu.set_silent(6, False)
+    assert ph.ping(port, 6)[0] == 1020
+
+
+def test_hardware_error_alert_shutdown_and_reboot(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    te, hw = reg(desc, "torque_enable"), reg(desc, "hardware_error_status")
+    assert ph.write1ByteTxRx(port, 2, te, 1) == (COMM_SUCCESS, 0)
+    emu.inject_fault(2, HardwareError.OVERLOAD)
+    assert ph.ping(port, 2) == (1020, COMM_SUCCESS, ALERT)  # every status carries the Alert bit
+    assert ph.read1ByteTxRx(port, 2, hw) == (0x20, COMM_SUCCESS, ALERT)
+    assert ph.read1ByteTxRx(port, 2, te) == (0, COMM_SUCCESS, ALERT)  # overload is in Shutdown (52)
+    assert ph.write1ByteTxRx(port, 2, te, 1) == (COMM_SUCCESS, ALERT)
+    assert ph.read1ByteTxRx(port, 2, te)[0] == 0  # stays off until reboot
+    # input voltage is not in the default Shutdown mask: torque stays on, but the bit is there
+    assert ph.write1ByteTxRx(port, 3, te, 1) == (COMM_SUCCESS, 0)
+    emu.inject_fault(3, HardwareError.INPUT_VOLTAGE)
+    assert ph.read1ByteTxRx(port, 3, hw) == (0x01, COMM_SUCCESS, ALERT)
+    assert ph.read1ByteTxRx(port, 3, te)[0] == 1
+    assert ph.read2ByteTxRx(port, 3, reg(desc, "present_input_voltage"))[0] == 94  # below Min Voltage Limit 95
+    emu.inject_fault(4, HardwareError.OVERHEATING, persistent=True)
+    assert ph.read1ByteTxRx(port, 4, reg(desc, "present_temperature"))[0] == 85
+    # reboot clears what is not persistent
+    assert ph.reboot(port, 2) == (COMM_SUCCESS, ALERT)
+    assert ph.read1ByteTxRx(port, 2, hw) == (0, COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 2, te, 1) == (COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 2, te)[0] == 1
+    assert ph.reboot(port, 4) == (COMM_SUCCESS, ALERT)
+    assert ph.read1ByteTxRx(port, 4, hw) == (0x04, COMM_SUCCESS, ALERT)
+
+
+def test_reg_write_action_and_return_delay(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
+    port, ph = sdk
+    gp = reg(desc, "goal_position")
+    assert ph.regWriteTxRx(port, 8, gp, 4, list((1234).to_bytes(4, "little"))) == (COMM_SUCCESS, 0)
+    assert ph.read4ByteTxRx(port, 8, gp)[0] == 0
+    assert ph.read1ByteTxRx(port, 8, 69)[0] == 1  # Registered Instruction
+    # broadcast: the SDK's action() never reads the status a unicast Action gets back
+    assert ph.action(port, 0xFE) == COMM_SUCCESS
+    assert ph.read4ByteTxRx(port, 8, gp)[0] == 1234
+    assert ph.read1ByteTxRx(port, 8, 9)[0] == 0  # Return Delay Time 0, as MIRRAX's servos are set
+    assert ph.write1ByteTxRx(port, 8, 9, 250) == (COMM_SUCCESS, 0)  # factory default: 500 us
+    t0 = time.perf_counter()
+    assert ph.ping(port, 8)[1] == COMM_SUCCESS
+    assert time.perf_counter() - t0 >= 250 * 2e-6
+    # the delay each reply is scheduled with, without a pty in the way
+    ((delay, reply),) = emu.handle_bytes(encode_instruction(8, Instruction.PING))
+    assert delay == pytest.approx(500e-6) and reply[4] == 8
+    ((delay, _),) = emu.handle_bytes(encode_instruction(7, Instruction.PING))
+    assert delay == 0.0
+
+
+def test_broadcast_ping_lists_everyone(emu: BusEmulator, sdk) -> None:  # noqa: ANN001
+    port, ph = sdk
+    found, result = ph.broadcastPing(port)
+    assert result == COMM_SUCCESS
+    assert found == {i: [1020, 46] for i in range(1, 9)}
+
+
+def test_wrong_baud_gets_no_reply(desc, tmp_path: Path) -> None:  # noqa: ANN001
+    with BusEmulator(desc, link=tmp_path / "dxl") as e:
+        port = PortHandler(e.path)
+        assert port.setBaudRate(57600)
+        try:
+            assert PacketHandler(2.0).ping(port, 1)[1] == COMM_RX_TIMEOUT
+        finally:
+            port.closePort()
+        assert e.stats.baud_mismatch >= 1 and e.stats.replies == 0
+
+
+def test_cli_serves_until_sigterm_and_cleans_up(desc, tmp_path: Path) -> None:  # noqa: ANN001
+    link = tmp_path / "mirrax-servos"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot_agent.commands.servo_emulator", "--link", str(link), "--ids", "1-3"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        first = proc.stdout.readline()
+        assert "serving 3 x XM430-W350-T (model 1020) ids 1-3 at 1000000 baud" in first
+        assert f"linked at {link}" in first
+        assert link.is_symlink()
+        port = PortHandler(str(link))
+        assert port.setBaudRate(1_000_000)
+        ph = PacketHandler(2.0)
+        try:
+            assert [ph.ping(port, i)[0] for i in (1, 2, 3)] == [1020] * 3
+            assert ph.ping(port, 4)[1] == COMM_RX_TIMEOUT
+        finally:
+            port.closePort()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "stopped after 4 packets" in out
+    assert not link.exists() and not link.is_symlink()
+
+
+def test_cli_registered_and_bad_input(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    from robot_agent import cli
+
+    assert "robot_agent.commands.servo_emulator" in cli.SUBCOMMANDS
+    assert cli.main(["servo-emulator", "--link", str(tmp_path / "no" / "such" / "dir")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is not a directory" in err
+    assert cli.main(["servo-emulator", "--link", str(tmp_path / "x"), "--ids", "9-2"]) == 2
+    assert "bad id range" in capsys.readouterr().err
+    assert cli.main(["servo-emulator", "--link", str(tmp_path / "x"), "--baud", "1234"]) == 2
+    assert "not an XM430 rate" in capsys.readouterr().err
