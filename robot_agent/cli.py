@@ -17,6 +17,8 @@ from robot_agent.commands import CommandError
 SUBCOMMANDS: tuple[str, ...] = (
     "robot_agent.commands.model",
     "robot_agent.commands.analyze",
+    "robot_agent.commands.agent",
+    "robot_agent.commands.servo_emulator",
 )
 
 

@@ -1,0 +1,117 @@
+"""``mirrax agent``: run the robot agent, on hardware or against the simulated MIRRAX."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from robot_agent.commands import CommandError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("agent", help="run the robot agent (on the robot, or --sim)")
+    p.add_argument("--sim", action="store_true", help="drive the simulated MIRRAX in a simulated facility")
+    p.add_argument("--world", type=Path, default=None, metavar="FILE", help="--sim only: world file, folder or name in assets/worlds (default: the sealed cell)")
+    p.add_argument("--servos", default=None, metavar="URL",
+                   help="servo bus: 'sim' or 'dynamixel:/dev/ttyUSB0[?baud=1000000]' (default: sim with --sim)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control loop rate (default: the description's)")
+    p.add_argument("--pose-source", choices=("ground_truth", "odometry"), default=None,
+                   help="pose published on odom (default: ground_truth in sim, odometry on hardware)")
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="--sim only: simulated seconds per wall second (0: as fast as possible)")
+    p.add_argument("--slip", type=float, default=0.0, help="--sim only: mean wheel slip fraction, e.g. 0.05")
+    p.add_argument("--odometry-noise", type=float, default=0.0, help="--sim only: wheel rate noise, fraction")
+    p.add_argument("--seed", type=int, default=0, help="--sim only: random seed of the sensors and slip")
+    add_zenoh_arguments(p, listen_default=True)
+    p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this many seconds")
+    p.set_defaults(func=run)
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser, *, listen_default: bool) -> None:
+    p.add_argument("--ns", default="mirrax", help="robot namespace: keys are NS/topic (default mirrax)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)" if listen_default
+                   else "Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="Zenoh json5 config (TLS, user/password, ACL); our loopback defaults fill what it leaves unset")
+
+
+def zenoh_options(args: argparse.Namespace, *, agent: bool):
+    from robot_agent.wire.session import ZenohOptions
+
+    explicit = {}
+    if args.listen is not None:
+        explicit["listen"] = args.listen
+    if args.connect is not None:
+        explicit["connect"] = args.connect
+    if args.zenoh_config is not None:
+        explicit["config_file"] = args.zenoh_config
+    try:
+        return ZenohOptions.agent(**explicit) if agent else ZenohOptions.tool(**explicit)
+    except ValueError as exc:
+        raise CommandError(str(exc).splitlines()[0]) from None
+
+
+def build_agent(args: argparse.Namespace, wire=None):
+    """The Agent the options ask for (shared with ``mirrax demo``)."""
+    from robot_agent.agent.clock import SimClock, WallClock
+    from robot_agent.agent.loop import Agent
+    from robot_agent.agent.simulated import SimulatedMirrax
+    from robot_agent.description import DescriptionError, load_description
+    from robot_agent.servos.bus import ServoError, open_bus
+    from robot_agent.sim.body import SlipModel
+    from robot_agent.sim.world import WorldError, load_world
+
+    try:
+        desc = load_description(args.description)
+    except DescriptionError as exc:
+        raise CommandError(str(exc)) from None
+    if not args.sim and args.servos in (None, "sim"):
+        raise CommandError("on hardware give --servos dynamixel:/dev/ttyUSB0 (or run the simulated robot with --sim)")
+    if args.time_scale < 0:
+        raise CommandError(f"--time-scale must be >= 0, got {args.time_scale}")
+    try:
+        if args.sim:
+            clock = SimClock(start=time.time(), time_scale=args.time_scale)
+            world = load_world(args.world, desc)
+            bus = None if args.servos in (None, "sim") else open_bus(args.servos, desc)
+            sim = SimulatedMirrax(desc, world, clock.now, slip=SlipModel(args.slip, args.odometry_noise),
+                                  seed=args.seed, bus=bus)
+            return Agent(desc, sim.bus, clock, wire=wire, sim=sim, pose_source=args.pose_source, rate_hz=args.rate)
+        bus = open_bus(args.servos, desc)
+        return Agent(desc, bus, WallClock(), wire=wire, pose_source=args.pose_source or "odometry", rate_hz=args.rate)
+    except (WorldError, ServoError, ValueError) as exc:
+        raise CommandError(str(exc).splitlines()[0]) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from robot_agent.wire.session import Bus, SessionError
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    options = zenoh_options(args, agent=True)
+    try:
+        wire = Bus.open(options, args.ns)
+    except (SessionError, ValueError) as exc:
+        raise CommandError(str(exc).splitlines()[0]) from None
+    agent = build_agent(args, wire)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    agent.start()
+    where = ", ".join(options.listen or options.connect)
+    print(f"mirrax agent: {'simulated robot' if agent.sim else agent.servos.url} on {where}, namespace {args.ns!r}",
+          file=sys.stderr, flush=True)
+    try:
+        stop.wait(args.duration)
+    finally:
+        agent.stop()
+        wire.close()
+    return 0
