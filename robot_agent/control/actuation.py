@@ -59,8 +59,10 @@ class ActuationModel:
         return cls.from_params(KinematicParams.from_description(desc), frame)
 
     def _wheel_positions(self, phi1: float, phi2: float) -> tuple[list[float], list[float]]:
-        sines = (math.sin(phi1), math.sin(phi2))
-        cosines = (math.cos(phi1), math.cos(phi2))
+        return self._positions((math.sin(phi1), math.sin(phi2)), (math.cos(phi1), math.cos(phi2)))
+
+    def _positions(self, sines: tuple, cosines: tuple) -> tuple[list, list]:
+        """Wheel positions from the legs' sines and cosines: floats, or arrays for a batch."""
         px = [self.joint_x[i] - self.offset[i] * sines[self.leg[i]] for i in range(N_WHEELS)]
         py = [self.offset[i] * cosines[self.leg[i]] for i in range(N_WHEELS)]
         if self.frame == "centre":
@@ -117,15 +119,7 @@ class ActuationModel:
             raise ValueError(f"x and xdot must both be (n, {N_STATE}), got {x.shape} and {xdot.shape}")
         theta = x[:, 2]
         phis = (x[:, 3], x[:, 4])
-        sines = (np.sin(phis[0]), np.sin(phis[1]))
-        cosines = (np.cos(phis[0]), np.cos(phis[1]))
-        px = [self.joint_x[i] - self.offset[i] * sines[self.leg[i]] for i in range(N_WHEELS)]
-        py = [self.offset[i] * cosines[self.leg[i]] for i in range(N_WHEELS)]
-        if self.frame == "centre":
-            cx = (px[0] + px[1] + px[2] + px[3]) / N_WHEELS
-            cy = (py[0] + py[1] + py[2] + py[3]) / N_WHEELS
-            px = [v - cx for v in px]
-            py = [v - cy for v in py]
+        px, py = self._positions((np.sin(phis[0]), np.sin(phis[1])), (np.cos(phis[0]), np.cos(phis[1])))
         u = np.empty((x.shape[0], N_INPUT))
         for i in range(N_WHEELS):
             leg = self.leg[i]

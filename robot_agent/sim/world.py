@@ -56,7 +56,7 @@ import trimesh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from shapely.geometry.base import BaseGeometry
 
-from robot_agent.description import ASSETS_DIR, RobotDescription, load_description
+from robot_agent.description import ASSETS_DIR, Positive, RobotDescription, Vec3, load_description
 from robot_agent.model.geometry import outline
 
 WORLDS_DIR = ASSETS_DIR / "worlds"
@@ -74,9 +74,7 @@ AXLE_BAND_HALF_HEIGHT_M = 0.01
 # Heights sampled in a band by obstacles_2d (at least the two ends).
 BAND_SAMPLES = 5
 
-Positive = Annotated[float, Field(gt=0)]
 Name = Annotated[str, Field(min_length=1)]
-Vec3 = tuple[float, float, float]
 
 
 class WorldError(ValueError):
