@@ -142,7 +142,8 @@ def test_leg_command_while_driving_is_refused_with_reason_then_applied(running):
         stop.set()
         t.join()
     assert refused.last_outcome.startswith("refused:") and "move" in refused.last_outcome
-    time.sleep(1.5)  # stop, then the dwell
+    # stopped: the watchdog zeroes the twist, the wheels settle, the dwell passes
+    rec.wait("status", lambda s: s.mode == "idle", timeout=5.0)
     seq = rec.last("status").outcome_seq
     client.publish("cmd_legs", m.joint_state(["leg_1", "leg_2"], target))
     ok = rec.wait("status", lambda s: s.outcome_seq > seq and s.last_command == "cmd_legs")

@@ -443,7 +443,9 @@ class Agent:
         self.outcome_seq += 1
         if self.outcome.refused:
             log.info("%s %s", command, text)
-            self._status_now = True
+            # At once, before a later command in this tick overwrites the outcome (SPEC 7).
+            if self.wire is not None:
+                self.wire.publish("status", self.status_message(self.clock.now(), self.supervisor.mode))
 
     def _note_fault(self, text: str) -> None:
         log.warning(text)
