@@ -136,10 +136,15 @@ class Agent:
         self._geometry = (0.0, 0.0, 0.0)
         self._wheel_angles = np.zeros(4)
         now = clock.now()
-        rates = {name: TOPICS[name].rate_hz for name in ("odom", "scan_front", "scan_top", "gamma", "status")}
-        rates["scan_front"] = desc.sensors.lidar_front.rate_hz
-        rates["scan_top"] = desc.sensors.lidar_top.rate_hz
-        rates["gamma"] = desc.sensors.gamma.rate_hz
+        # State and status at the wire table's rates; each sensor at its own (the description's).
+        sensors = desc.sensors
+        rates = {
+            "odom": TOPICS["odom"].rate_hz,
+            "status": TOPICS["status"].rate_hz,
+            "scan_front": sensors.lidar_front.rate_hz,
+            "scan_top": sensors.lidar_top.rate_hz,
+            "gamma": sensors.gamma.rate_hz,
+        }
         self._due = {name: _Due(hz, now) for name, hz in rates.items()}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
