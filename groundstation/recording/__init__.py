@@ -1,0 +1,1 @@
+"""Mission logging: MCAP (ROS 2 profile) recording, tolerant reading, repair."""

@@ -1,0 +1,209 @@
+"""Mission recording: every message of the robot's namespace into MCAP, ROS 2 profile.
+
+Files open in the ROS 2 tooling: profile ``ros2``, one ``ros2msg`` schema per message type (the
+definition text with its dependencies), ``cdr`` message encoding, zstd chunks, topics named
+``/<ns>/<topic>``. Mission metadata goes in a ``mission`` metadata record at the start and a
+``mission_end`` record at the end; the URDF and the robot description travel as attachments.
+
+Crash safety: the open chunk is closed and written at least every ``flush_interval_s`` (1 s), so a
+writer killed at any moment leaves a file readable up to its last complete chunk;
+:func:`groundstation.recording.reader.repair` finishes such a file. Rotation by size or time
+closes the file properly and continues in the next one of the mission.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from robot_agent.wire.keys import TOPICS
+from robot_agent.wire.messages import msg_definition
+
+log = logging.getLogger("mirrax.record")
+
+PROFILE = "ros2"
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+CHUNK_BYTES = 4 * 1024 * 1024  # upper bound; the time-based flush usually closes chunks first
+
+
+@dataclass(frozen=True, slots=True)
+class MissionMetadata:
+    robot: str
+    operator: str = ""
+    site: str = ""
+    namespace: str = "mirrax"
+    started: str = field(default_factory=lambda: dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+    robot_description: str = ""  # URDF
+    description_toml: str = ""
+
+    def record(self) -> dict[str, str]:
+        return {"robot": self.robot, "operator": self.operator, "site": self.site,
+                "namespace": self.namespace, "start": self.started}
+
+
+def ros_topic(ns: str, topic: str) -> str:
+    return f"/{ns}/{topic}"
+
+
+class _File:
+    """One open MCAP file of a mission."""
+
+    def __init__(self, path: Path, meta: MissionMetadata, part: int) -> None:
+        self.path = path
+        self.stream = path.open("wb")
+        self.writer = Writer(self.stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library="mirrax")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.opened = time.monotonic()
+        self.messages = 0
+        self.writer.add_metadata("mission", {**meta.record(), "part": str(part)})
+        now = time.time_ns()
+        for name, media, text in (("robot_description.urdf", "application/xml", meta.robot_description),
+                                  ("mirrax.toml", "application/toml", meta.description_toml)):
+            if text:
+                self.writer.add_attachment(now, now, name, media, text.encode())
+        self.writer.flush()
+
+    def channel(self, ns: str, topic: str, msgtype: str) -> int:
+        key = ros_topic(ns, topic)
+        cid = self.channels.get(key)
+        if cid is None:
+            sid = self.schemas.get(msgtype)
+            if sid is None:
+                sid = self.writer.register_schema(msgtype, SCHEMA_ENCODING, msg_definition(msgtype).encode())
+                self.schemas[msgtype] = sid
+            cid = self.writer.register_channel(key, MESSAGE_ENCODING, sid)
+            self.channels[key] = cid
+        return cid
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def close(self, end: dict[str, str]) -> None:
+        self.writer.add_metadata("mission_end", end)
+        self.writer.finish()
+        self.stream.close()
+
+
+class MissionRecorder:
+    """Thread-safe MCAP writer for one mission; ``write`` raw CDR payloads as they arrive.
+
+    ``out`` is a file path (``mirrax record --out FILE``) or, with ``directory=True``, a folder
+    in which a new file is made per mission (``mission-<UTC time>.mcap``; rotated parts get
+    ``-002``, ``-003``...).
+    """
+
+    def __init__(
+        self,
+        out: Path,
+        meta: MissionMetadata,
+        *,
+        directory: bool = False,
+        flush_interval_s: float = 1.0,
+        rotate_bytes: int | None = None,
+        rotate_s: float | None = None,
+    ) -> None:
+        if flush_interval_s <= 0 or flush_interval_s > 1.0:
+            raise ValueError(f"flush interval must be in (0, 1] s (crash safety), got {flush_interval_s}")
+        for name, v in (("rotate size", rotate_bytes), ("rotate time", rotate_s)):
+            if v is not None and v <= 0:
+                raise ValueError(f"{name} must be positive, got {v}")
+        self.meta = meta
+        self.flush_interval_s = flush_interval_s
+        self.rotate_bytes = rotate_bytes
+        self.rotate_s = rotate_s
+        stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        if directory:
+            out.mkdir(parents=True, exist_ok=True)
+            self._base = out / f"mission-{stamp}"
+        else:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            self._base = out.with_suffix("")
+        self._single = out if not directory else None
+        self._lock = threading.Lock()
+        self._part = 1
+        self.paths: list[Path] = []
+        self.messages = 0
+        self.dropped_unknown = 0
+        self._file = self._open()
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="mirrax-record-flush", daemon=True)
+        self._flusher.start()
+
+    def _path(self) -> Path:
+        if self._part == 1:
+            return self._single or self._base.with_suffix(".mcap")
+        return self._base.with_name(f"{self._base.name}-{self._part:03d}.mcap")
+
+    def _open(self) -> _File:
+        path = self._path()
+        f = _File(path, self.meta, self._part)
+        self.paths.append(path)
+        log.info("recording to %s", path)
+        return f
+
+    @property
+    def path(self) -> Path:
+        return self._file.path
+
+    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None, publish_time_ns: int | None = None) -> None:
+        """Record one message of ``topic`` (a name of the wire key table) with its raw CDR bytes."""
+        t = TOPICS.get(topic)
+        if t is None:
+            self.dropped_unknown += 1
+            return
+        now = log_time_ns if log_time_ns is not None else time.time_ns()
+        with self._lock:
+            if self._file is None:
+                return
+            self._maybe_rotate()
+            f = self._file
+            f.writer.add_message(f.channel(self.meta.namespace, topic, t.msgtype), now,
+                                 payload, publish_time_ns if publish_time_ns is not None else now, sequence=f.messages)
+            f.messages += 1
+            self.messages += 1
+
+    def _maybe_rotate(self) -> None:
+        f = self._file
+        too_big = self.rotate_bytes is not None and f.size() >= self.rotate_bytes
+        too_old = self.rotate_s is not None and time.monotonic() - f.opened >= self.rotate_s
+        if too_big or too_old:
+            f.close(self._end_record())
+            self._part += 1
+            self._file = self._open()
+
+    def _end_record(self) -> dict[str, str]:
+        return {"end": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "messages": str(self.messages)}
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_interval_s / 2):
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and write it out (what makes a killed recording readable)."""
+        with self._lock:
+            if self._file is not None:
+                self._file.writer.flush()
+                self._file.stream.flush()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._flusher.join(timeout=2)
+        with self._lock:
+            if self._file is not None:
+                self._file.close(self._end_record())
+                self._file = None
+
+    def __enter__(self) -> MissionRecorder:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

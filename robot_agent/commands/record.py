@@ -1,0 +1,91 @@
+"""``mirrax record``: record a robot's namespace to MCAP, or ``--repair`` a killed recording."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from robot_agent.commands import CommandError
+from robot_agent.commands.agent import add_zenoh_arguments, zenoh_options
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="record a robot's messages to an MCAP mission file")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--out", type=Path, metavar="FILE", help="mission file to write (.mcap)")
+    what.add_argument("--repair", type=Path, metavar="FILE", help="finish a file whose writer was killed")
+    p.add_argument("--operator", default="", help="operator name for the mission metadata")
+    p.add_argument("--site", default="", help="site or world name for the mission metadata")
+    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB", help="start a new file past this size")
+    p.add_argument("--rotate-min", type=float, default=None, metavar="MIN", help="start a new file after this long")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this many seconds")
+    add_zenoh_arguments(p, listen_default=False)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repair is not None:
+        return repair(args.repair)
+    return record(args)
+
+
+def repair(path: Path) -> int:
+    from groundstation.recording.reader import MissionFileError, inspect, repair as do_repair
+
+    if not path.exists():
+        raise CommandError(f"{path}: no such file")
+    try:
+        before = inspect(path)
+        if before.complete:
+            print(f"{before.summary()}: nothing to repair")
+            return 0
+        report = do_repair(path)
+    except MissionFileError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"repaired {path}: kept {report.messages} messages on {len(report.topics)} topics; "
+          f"stopped at: {report.error or 'end of file without a footer'}")
+    return 0
+
+
+def record(args: argparse.Namespace) -> int:
+    from groundstation.recording.live import NamespaceRecorder
+    from groundstation.recording.writer import MissionMetadata, MissionRecorder
+    from robot_agent.description import DEFAULT_DESCRIPTION
+    from robot_agent.wire.session import Bus, SessionError
+
+    try:
+        bus = Bus.open(zenoh_options(args, agent=False), args.ns)
+    except (SessionError, ValueError) as exc:
+        raise CommandError(str(exc).splitlines()[0]) from None
+    urdf = bus.get_latched("robot_description", timeout=2.0)
+    meta = MissionMetadata(robot="MIRRAX", operator=args.operator, site=args.site, namespace=args.ns,
+                           robot_description=urdf.data if urdf is not None else "",
+                           description_toml=DEFAULT_DESCRIPTION.read_text())
+    recorder = MissionRecorder(
+        args.out, meta,
+        rotate_bytes=int(args.rotate_mb * 1e6) if args.rotate_mb else None,
+        rotate_s=args.rotate_min * 60 if args.rotate_min else None,
+    )
+    live = NamespaceRecorder(bus.session, args.ns, recorder)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"mirrax record: {args.ns}/** -> {recorder.path}" + ("" if urdf else " (no robot_description yet)"),
+          file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    try:
+        while not stop.wait(1.0):
+            print(f"\rmirrax record: {recorder.messages} messages, {time.monotonic() - t0:.0f} s -> {recorder.path}",
+                  end="", file=sys.stderr, flush=True)
+            if args.duration is not None and time.monotonic() - t0 >= args.duration:
+                break
+    finally:
+        live.close()
+        recorder.close()
+        bus.close()
+    print(f"\nmirrax record: {recorder.messages} messages in {', '.join(map(str, recorder.paths))}", file=sys.stderr)
+    return 0

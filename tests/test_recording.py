@@ -1,0 +1,163 @@
+"""Mission recording to MCAP: read back by rosbags and by the mcap reader, killed writers, repair."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader as RosbagsReader
+
+from groundstation.recording.live import NamespaceRecorder
+from groundstation.recording.reader import MissionFileError, inspect, read_messages, repair
+from groundstation.recording.writer import MissionMetadata, MissionRecorder
+from robot_agent.agent.clock import SimClock
+from robot_agent.agent.loop import Agent
+from robot_agent.agent.simulated import SimulatedMirrax
+from robot_agent.model.urdf import build_urdf
+from robot_agent.sim.world import load_world
+from robot_agent.wire import messages as m
+from robot_agent.wire.keys import TOPICS
+from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+
+pytestmark = pytest.mark.timeout(90)
+MIRRAX = str(Path(sys.executable).with_name("mirrax"))
+TELEMETRY = ("odom", "joint_states", "tf", "scan_front", "scan_top", "gamma", "status")
+
+
+@pytest.fixture
+def robot(desc):
+    """A simulated agent publishing in real time on a free loopback port."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    clock = SimClock(start=time.time(), time_scale=1.0)
+    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
+    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), "rec")
+    agent = Agent(desc, sim.bus, clock, wire=wire, sim=sim)
+    agent.start()
+    yield agent, endpoint
+    agent.stop()
+    wire.close()
+
+
+def record_for(desc, endpoint: str, path: Path, seconds: float, **kw) -> MissionRecorder:
+    client = Bus.open(ZenohOptions.tool(connect=[endpoint]), "rec")
+    meta = MissionMetadata("MIRRAX", operator="test", site="cell", namespace="rec", robot_description=build_urdf(desc))
+    rec = MissionRecorder(path, meta, **kw)
+    live = NamespaceRecorder(client.session, "rec", rec)
+    try:
+        client.wait_matched("cmd_vel", 2.0)
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            client.publish("cmd_vel", m.twist(0.2, 0.0, 0.0))  # commands are recorded too
+            time.sleep(0.05)
+    finally:
+        live.close()
+        rec.close()
+        client.close()
+    return rec
+
+
+def test_recorded_mission_opens_in_rosbags_and_mcap(desc, robot, tmp_path):
+    _agent, endpoint = robot
+    path = tmp_path / "mission.mcap"
+    rec = record_for(desc, endpoint, path, 3.0)
+    assert rec.paths == [path]
+    # the mcap reader: ROS 2 profile, ros2msg schemas, cdr, zstd chunks, metadata
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == "ros2"
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
+        meta = {r.name: r.metadata for r in reader.iter_metadata()}
+        assert meta["mission"]["operator"] == "test" and meta["mission"]["site"] == "cell"
+        assert "end" in meta["mission_end"]
+        assert [a.name for a in reader.iter_attachments()] == ["robot_description.urdf"]
+        counts = Counter(ch.topic for _s, ch, _m in reader.iter_messages())
+    for topic in TELEMETRY:
+        expected = TOPICS[topic].rate_hz * 3.0
+        assert counts[f"/rec/{topic}"] == pytest.approx(expected, rel=0.3), topic
+    assert counts["/rec/cmd_vel"] > 40
+    # rosbags: every topic decodes with the message definitions stored in the file
+    store = m.typestore()
+    decoded = Counter()
+    with RosbagsReader(path) as bag:
+        for conn, _t, raw in bag.messages():
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            decoded[conn.topic] += 1
+            if conn.topic == "/rec/odom":
+                assert msg.header.frame_id == "odom"
+        assert {c.topic for c in bag.connections} >= {f"/rec/{t}" for t in TELEMETRY}
+    assert decoded == counts
+
+
+def test_killed_recorder_is_readable_and_repairable(desc, robot, tmp_path):
+    _agent, endpoint = robot
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([MIRRAX, "record", "--out", str(path), "--ns", "rec", "--connect", endpoint],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(4.0)
+        killed_at = time.time_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    report = inspect(path)
+    assert not report.complete and report.messages > 100
+    last = max(msg.log_time_ns for msg in read_messages(path))
+    # chunks are closed at least every second: at most ~1 s of data is lost
+    assert (killed_at - last) / 1e9 < 1.5
+    out = subprocess.run([MIRRAX, "record", "--repair", str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert f"kept {report.messages} messages" in out.stdout
+    fixed = inspect(path)
+    assert fixed.complete and fixed.messages == report.messages
+    assert fixed.metadata["mission_end"]["repaired"] == "true"
+    with RosbagsReader(path) as bag:
+        assert bag.message_count == report.messages
+
+
+def test_truncated_at_any_byte(desc, robot, tmp_path):
+    _agent, endpoint = robot
+    path = tmp_path / "whole.mcap"
+    record_for(desc, endpoint, path, 2.0, flush_interval_s=0.25)
+    data = path.read_bytes()
+    total = inspect(path).messages
+    previous = 0
+    for cut in range(64, len(data), max(1, len(data) // 40)):
+        part = tmp_path / "cut.mcap"
+        part.write_bytes(data[:cut])
+        r = inspect(part)
+        assert not r.complete and r.error
+        assert previous <= r.messages <= total  # more bytes never read fewer messages
+        previous = r.messages
+    assert previous > 0.8 * total
+
+
+def test_not_an_mcap_file(tmp_path):
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("this is not a recording")
+    with pytest.raises(MissionFileError, match="not an MCAP file"):
+        inspect(bad)
+    out = subprocess.run([MIRRAX, "record", "--repair", str(bad)], capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0 and "not an MCAP file" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_rotation_by_size(desc, robot, tmp_path):
+    _agent, endpoint = robot
+    rec = record_for(desc, endpoint, tmp_path / "rot.mcap", 3.0, rotate_bytes=150_000)
+    assert len(rec.paths) >= 2
+    reports = [inspect(p) for p in rec.paths]
+    assert all(r.complete for r in reports)
+    assert sum(r.messages for r in reports) == rec.messages
+    assert [r.metadata["mission"]["part"] for r in reports] == [str(i + 1) for i in range(len(reports))]
