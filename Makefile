@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mirrax model --legs 0,0
+	$(BIN)/mirrax demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

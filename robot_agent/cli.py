@@ -19,6 +19,8 @@ SUBCOMMANDS: tuple[str, ...] = (
     "robot_agent.commands.analyze",
     "robot_agent.commands.agent",
     "robot_agent.commands.servo_emulator",
+    "robot_agent.commands.station",
+    "robot_agent.commands.demo",
     "robot_agent.commands.record",
 )
 

@@ -80,7 +80,9 @@ def build_agent(args: argparse.Namespace, wire=None):
         raise CommandError(f"--time-scale must be >= 0, got {args.time_scale}")
     try:
         if args.sim:
-            clock = SimClock(start=time.time(), time_scale=args.time_scale)
+            # At real speed the wall clock paces the loop (late ticks are skipped, not slowed);
+            # other scales run simulated time.
+            clock = WallClock() if args.time_scale == 1.0 else SimClock(start=time.time(), time_scale=args.time_scale)
             world = load_world(args.world, desc)
             bus = None if args.servos in (None, "sim") else open_bus(args.servos, desc)
             sim = SimulatedMirrax(desc, world, clock.now, slip=SlipModel(args.slip, args.odometry_noise),

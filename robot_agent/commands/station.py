@@ -1,0 +1,87 @@
+"""``mirrax station``: the ground station web app, connected to a robot over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from pathlib import Path
+
+from robot_agent.commands import CommandError
+from robot_agent.commands.agent import add_zenoh_arguments, zenoh_options
+
+
+def add_web_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="web server address (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="web server port (default 8080; the next free one if taken)")
+    p.add_argument("--voxel-size", type=float, default=0.02, metavar="M", help="map voxel size (default 0.02 m)")
+    p.add_argument("--max-voxels", type=int, default=5_000_000, metavar="N", help="map memory bound (default 5000000)")
+    p.add_argument("--no-gamepad", action="store_true", help="do not look for a gamepad")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("station", help="the operator's ground station (web app) for a robot on Zenoh")
+    add_web_arguments(p)
+    add_zenoh_arguments(p, listen_default=False)
+    p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
+    p.set_defaults(func=run)
+
+
+def map_config(args: argparse.Namespace):
+    from groundstation.mapper import MapConfig
+
+    if not 0.005 <= args.voxel_size <= 0.5:
+        raise CommandError(f"--voxel-size must be in [0.005, 0.5] m, got {args.voxel_size}")
+    if args.max_voxels < 1000:
+        raise CommandError(f"--max-voxels must be at least 1000, got {args.max_voxels}")
+    return MapConfig(voxel_size=args.voxel_size, max_voxels=args.max_voxels)
+
+
+def start_station(args: argparse.Namespace, options, desc):
+    """Start the link and the web app (shared with ``mirrax demo``); returns (link, app)."""
+    from groundstation.app import StationApp
+    from groundstation.link import RobotLink
+    from robot_agent.wire.session import SessionError
+
+    if not 0 <= args.port <= 65535:
+        raise CommandError(f"--port must be in [0, 65535], got {args.port}")
+    link = RobotLink(options, args.ns, desc, map_config=map_config(args))
+    try:
+        link.start()
+    except (SessionError, ValueError) as exc:
+        raise CommandError(str(exc).splitlines()[0]) from None
+    app = StationApp(desc, link, host=args.host, port=args.port, gamepad=not args.no_gamepad)
+    try:
+        app.start()
+    except OSError as exc:
+        link.close()
+        raise CommandError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
+    return link, app
+
+
+def wait_for_signal(duration: float | None = None) -> None:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    stop.wait(duration)
+
+
+def run(args: argparse.Namespace) -> int:
+    from robot_agent.description import DescriptionError, load_description
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        desc = load_description(Path(args.description) if args.description else None)
+    except DescriptionError as exc:
+        raise CommandError(str(exc)) from None
+    options = zenoh_options(args, agent=False)
+    link, app = start_station(args, options, desc)
+    print(f"MIRRAX station: open {app.url} (robot on {', '.join(options.connect or options.listen)}, "
+          f"namespace {args.ns!r})", flush=True)
+    try:
+        wait_for_signal()
+    finally:
+        app.close()
+        link.close()
+    return 0

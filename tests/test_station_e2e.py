@@ -1,0 +1,295 @@
+"""End to end: `mirrax demo` in a subprocess, a real headless Chromium through Playwright, and an
+independent Zenoh client on the demo's bus that checks what the robot actually did.
+
+The tests share one demo and one pilot browser and run in file order, each leaving the robot
+stopped: load -> drive -> refused leg change -> applied leg change -> STOP -> an observer cannot
+drive -> the pilot's browser closing stops the robot.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_agent.wire import messages as m
+from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+
+pytestmark = pytest.mark.timeout(150)
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+DEG = math.pi / 180
+
+
+def wait_until(pred, timeout: float, what: str, interval: float = 0.05):
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = pred()
+        if last:
+            return last
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what} (last: {last})")
+
+
+class Robot:
+    """What the robot reports, heard on its own Zenoh bus (not through the station)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.bus = Bus.open(ZenohOptions.tool(connect=[endpoint]), "mirrax")
+        self.lock = threading.Lock()
+        self.odom = None
+        self.joints: dict[str, float] = {}
+        self.status = None
+        self.statuses: deque = deque(maxlen=2000)
+        self.bus.subscribe("odom", lambda msg, _r: self._set("odom", msg))
+        self.bus.subscribe("joint_states", lambda msg, _r: self._set("joints", m.joint_positions(msg)))
+        self.bus.subscribe("status", self._on_status)
+
+    def _set(self, name, value) -> None:
+        with self.lock:
+            setattr(self, name, value)
+
+    def _on_status(self, msg, _raw) -> None:
+        with self.lock:
+            self.status = msg
+            self.statuses.append(msg)
+
+    def pose(self) -> tuple[float, float, float] | None:
+        with self.lock:
+            return m.odometry_to_pose2d(self.odom) if self.odom is not None else None
+
+    def speed(self) -> float:
+        with self.lock:
+            vx, vy, wz = m.odometry_to_twist(self.odom)
+        return math.hypot(vx, vy) + abs(wz) * 0.3
+
+    def leg(self, name: str) -> float:
+        with self.lock:
+            return self.joints.get(name, math.nan)
+
+    def outcomes(self, command: str) -> list[str]:
+        with self.lock:
+            return [s.last_outcome for s in self.statuses if s.last_command == command]
+
+    def wait_mode(self, mode: str, timeout: float = 15.0) -> None:
+        wait_until(lambda: self.status is not None and self.status.mode == mode, timeout, f"mode {mode}")
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Path:
+    if not CHROMIUM.exists():
+        subprocess.run(["bash", str(ROOT / "scripts" / "install-system-deps.sh")], check=False)
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed and could not be installed")
+    return CHROMIUM
+
+
+@pytest.fixture(scope="module")
+def demo():
+    web_port, zenoh_port = free_tcp_port(), free_tcp_port()
+    cmd = [sys.executable, "-m", "robot_agent.cli", "demo", "--port", str(web_port), "--zenoh-port", str(zenoh_port),
+           "--no-gamepad"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines: list[str] = []
+    stderr: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    threading.Thread(target=lambda: stderr.extend(proc.stderr), daemon=True).start()
+    try:
+        wait_until(lambda: lines or proc.poll() is not None, 60, "the demo's URL line")
+        assert proc.poll() is None, f"demo exited: {''.join(stderr)[-2000:]}"
+        url = f"http://127.0.0.1:{web_port}"
+        assert lines[0].strip() == f"MIRRAX demo: open {url}", lines
+        yield url, f"tcp/127.0.0.1:{zenoh_port}", lines
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    assert len(lines) == 1, f"the demo printed more than its URL line: {lines}"
+
+
+@pytest.fixture(scope="module")
+def robot(demo):
+    r = Robot(demo[1])
+    wait_until(lambda: r.pose() is not None and r.status is not None, 20, "odom and status from the robot")
+    yield r
+    r.close()
+
+
+@pytest.fixture(scope="module")
+def browser(chromium):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def open_station(browser, url: str):
+    page = browser.new_context(viewport={"width": 1100, "height": 720}).new_page()
+    page.goto(url)
+    page.get_by_text("connected", exact=False).first.wait_for(timeout=30_000)
+    return page
+
+
+@pytest.fixture(scope="module")
+def pilot(browser, demo, robot):
+    page = open_station(browser, demo[0])
+    yield page
+    if not page.is_closed():
+        page.context.close()
+
+
+def canvas_png(page) -> np.ndarray:
+    from PIL import Image
+
+    data = page.locator("canvas").first.screenshot()
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def set_drive(page, vx: float, enabled: bool) -> None:
+    page.bring_to_front()  # a background tab's timers are throttled, and viser sends inputs from them
+    page.get_by_role("tab", name="Drive").click()
+    box = page.get_by_label("vx (m/s)")
+    # Typed as a person would: a programmatic fill of the same text the field held before the
+    # server snapped it back to 0 is lost in React's value tracking.
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially(str(vx))
+    box.press("Enter")
+    checkbox = page.get_by_label("Drive enabled")
+    if enabled:
+        checkbox.check()
+    else:
+        checkbox.uncheck()
+
+
+def test_page_loads_and_canvas_is_not_blank(pilot, robot):
+    # The robot and the first map chunks are drawn within a few seconds of connecting.
+    def drawn():
+        img = canvas_png(pilot)
+        colours = len(np.unique(img.reshape(-1, 3)[::7], axis=0))
+        return colours > 40 and float(img.std()) > 8.0
+
+    wait_until(drawn, 30, "a canvas with the robot, the grid and the map on it", interval=0.5)
+    assert pilot.get_by_role("button", name="STOP", exact=True).is_visible()
+    assert pilot.get_by_role("button", name="Take control", exact=True).is_enabled()
+
+
+def test_take_control_and_drive_forward_moves_odom(pilot, robot):
+    pilot.get_by_role("button", name="Take control", exact=True).click()
+    pilot.get_by_role("button", name="Release control", exact=True).wait_for(timeout=10_000)
+    x0 = robot.pose()[0]
+    set_drive(pilot, 0.2, True)
+    wait_until(lambda: robot.pose()[0] > x0 + 0.05, 10, "odom x to grow while driving forward")
+    assert robot.status.mode == "driving"
+
+
+def test_leg_change_while_driving_is_refused_and_shown(pilot, robot):
+    assert robot.speed() > 0.02, "the previous test leaves the robot driving"
+    pilot.get_by_role("tab", name="Legs").click()
+    pilot.get_by_role("button", name="Trapezoid", exact=True).click()
+    pilot.get_by_role("button", name="Apply legs", exact=True).click()
+    wait_until(lambda: any(o.startswith("refused") for o in robot.outcomes("cmd_legs")), 5,
+               "the agent to refuse cmd_legs while driving")
+    refusal = next(o for o in robot.outcomes("cmd_legs") if o.startswith("refused"))
+    assert "move" in refusal or "stationary" in refusal, refusal
+    # The operator sees why: the refusal text in a notification.
+    pilot.get_by_text(refusal[:40], exact=False).first.wait_for(timeout=5_000)
+    assert abs(robot.leg("leg_1")) < 2 * DEG, "the legs must not have moved"
+
+
+def test_after_stopping_the_leg_change_applies_and_drawn_legs_move(pilot, robot):
+    before = canvas_png(pilot)
+    set_drive(pilot, 0.0, False)
+    wait_until(lambda: robot.speed() < 0.01, 10, "the robot to stop")
+    robot.wait_mode("idle")
+    pilot.get_by_role("tab", name="Legs").click()
+    pilot.get_by_role("button", name="Apply legs", exact=True).click()
+    wait_until(lambda: "accepted" in robot.outcomes("cmd_legs")[-1:], 10, "cmd_legs accepted")
+    # 20 s: the simulated clock runs slower than real time while Chromium renders in software.
+    wait_until(lambda: abs(robot.leg("leg_1") - 70 * DEG) < 1.5 * DEG and abs(robot.leg("leg_2") + 70 * DEG) < 1.5 * DEG,
+               20, "joint_states legs at the trapezoid (70, -70) deg")
+    # The page's robot follows: its drawn leg angles, and the picture itself.
+    pilot.get_by_text("drawn legs φ1 70.0°, φ2 -70.0°", exact=False).first.wait_for(timeout=10_000)
+    after = canvas_png(pilot)
+    changed = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
+    assert changed.mean() > 0.002, "the drawing did not change when the legs moved"
+    robot.wait_mode("idle")
+
+
+def test_stop_stops_the_robot_and_latches(pilot, robot):
+    set_drive(pilot, 0.2, True)
+    wait_until(lambda: robot.speed() > 0.05, 10, "the robot driving again")
+    pilot.get_by_role("button", name="STOP", exact=True).click()
+    wait_until(lambda: robot.status.estop, 3, "status estop true")
+    wait_until(lambda: robot.speed() < 0.01, 3, "odom speed ~0 after STOP")
+    pilot.get_by_text("E-STOP LATCHED").first.wait_for(timeout=5_000)
+    assert not pilot.get_by_label("Drive enabled").is_checked(), "STOP must untick drive"
+    # Reset is explicit, and nothing restarts by itself.
+    pilot.get_by_role("button", name="Reset e-stop", exact=True).click()
+    wait_until(lambda: not robot.status.estop, 3, "status estop false after reset")
+    time.sleep(0.5)
+    assert robot.speed() < 0.01
+
+
+def test_a_second_browser_cannot_drive(browser, demo, pilot, robot):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    observer = open_station(browser, demo[0])
+    try:
+        assert observer.get_by_role("button", name="Take control", exact=True).is_disabled()
+        assert observer.get_by_label("Drive enabled").is_disabled()
+        assert observer.get_by_label("vx (m/s)").is_disabled()
+        observer.get_by_text("OBSERVER", exact=False).first.wait_for(timeout=5_000)
+        x0 = robot.pose()[0]
+        # A tampered browser that re-enables its controls still cannot drive: the server checks
+        # the pilot lock on every command.
+        for target in (observer.get_by_role("button", name="Take control", exact=True),
+                       observer.get_by_label("Drive enabled"), observer.get_by_label("vx (m/s)"),
+                       observer.get_by_role("button", name="Hold to drive", exact=True)):
+            target.evaluate("e => { e.disabled = false; e.removeAttribute('disabled'); e.removeAttribute('data-disabled'); }")
+        for target in (observer.get_by_label("Drive enabled"),
+                       observer.get_by_role("button", name="Hold to drive", exact=True),
+                       observer.get_by_role("button", name="Take control", exact=True)):
+            try:
+                target.click(force=True, timeout=2_000)
+            except PlaywrightTimeout:
+                pass  # the browser would not even send it
+        time.sleep(1.5)
+        assert abs(robot.pose()[0] - x0) < 0.005, "an observer moved the robot"
+        assert pilot.get_by_role("button", name="Release control", exact=True).is_visible()
+    finally:
+        observer.context.close()
+
+
+def test_the_pilot_closing_the_browser_stops_the_robot(pilot, robot):
+    set_drive(pilot, 0.2, True)
+    try:
+        wait_until(lambda: robot.speed() > 0.05, 10, "the robot driving")
+    except AssertionError:
+        st = robot.status
+        raise AssertionError(f"not driving: mode {st.mode}, last {st.last_command} {st.last_outcome}, "
+                             f"checked {pilot.get_by_label('Drive enabled').is_checked()}, vx {pilot.get_by_label('vx (m/s)').input_value()}") from None
+    pilot.context.close()
+    wait_until(lambda: robot.speed() < 0.01, 3, "the robot to stop when its pilot's browser closed")
