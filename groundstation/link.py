@@ -27,10 +27,7 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import numpy as np
-
-from groundstation.mapper import MapBuilder, MapConfig, QueuedScan
-from groundstation.mapping.gamma import GammaReading
+from groundstation.mapper import MapBuilder, MapConfig
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions
@@ -221,7 +218,7 @@ class RobotLink:
         stamp = m.header_stamp_s(msg)
         x, y, th = m.odometry_to_pose2d(msg)
         twist = m.odometry_to_twist(msg)
-        self.mapper.add_odom(stamp, x, y, th)
+        self.mapper.add_message("odom", msg)
         age = (time.time() - stamp) * 1e3
         now = time.monotonic()
         with self._lock:
@@ -241,14 +238,12 @@ class RobotLink:
     def _on_joint_states(self, msg: Any, _raw: bytes) -> None:
         self._touch("joint_states")
         positions = m.joint_positions(msg)
-        self.mapper.add_joints(m.header_stamp_s(msg), positions)
+        self.mapper.add_message("joint_states", msg)
         with self._lock:
             self._snap = replace(self._snap, joints=positions)
 
     def _on_scan(self, topic: str, msg: Any) -> None:
-        now = self._touch(topic)
-        self.mapper.add_scan(QueuedScan(topic, m.header_stamp_s(msg), np.asarray(msg.ranges, dtype=np.float32),
-                                        msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max, now))
+        self.mapper.add_message(topic, msg, self._touch(topic))
 
     def _on_scan_front(self, msg: Any, _raw: bytes) -> None:
         self._on_scan("scan_front", msg)
@@ -258,7 +253,7 @@ class RobotLink:
 
     def _on_gamma(self, msg: Any, _raw: bytes) -> None:
         self._touch("gamma")
-        self.mapper.add_gamma(GammaReading.from_message(msg))
+        self.mapper.add_message("gamma", msg)
 
     def _on_status(self, msg: Any, _raw: bytes) -> None:
         self._touch("status")

@@ -23,6 +23,7 @@ from groundstation.mapping.poses import PoseBuffer
 from groundstation.mapping.scans import scan_points
 from groundstation.mapping.voxels import VoxelMap
 from robot_agent.description import RobotDescription
+from robot_agent.wire import messages as m
 
 log = logging.getLogger("mirrax.station.map")
 
@@ -39,6 +40,7 @@ class MapConfig:
     scan_queue: int = 400  # 10 s of the top LiDAR at 40 Hz
     estimate_period_s: float = 2.0
     pose_horizon_s: float = 10.0
+    gamma_capacity: int = 20_000  # readings kept (33 min at 10 Hz); the estimator uses the newest
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,7 +105,7 @@ class MapBuilder:
         self.lock = threading.Lock()
         self.poses = PoseBuffer(desc, horizon_s=c.pose_horizon_s)
         self.voxels = VoxelMap(voxel_size=c.voxel_size, chunk_size=c.chunk_size, max_voxels=c.max_voxels)
-        self.gamma = GammaLayer()
+        self.gamma = GammaLayer(capacity=c.gamma_capacity)
         self.estimator = SourceEstimator(desc)
         self.track = GammaTrack()
         self.estimate: SourceEstimate | None = None
@@ -146,6 +148,20 @@ class MapBuilder:
     def add_gamma(self, reading: GammaReading) -> None:
         self._gamma_in.append(reading)
         self._wake.set()
+
+    def add_message(self, topic: str, msg: object, arrived: float | None = None) -> None:
+        """Feed one decoded telemetry message (live from the link, or replayed from a mission
+        file): the one path by which odom, joint_states, scans and gamma reach the map."""
+        if topic == "odom":
+            self.add_odom(m.header_stamp_s(msg), *m.odometry_to_pose2d(msg))
+        elif topic == "joint_states":
+            self.add_joints(m.header_stamp_s(msg), m.joint_positions(msg))
+        elif topic in SCAN_FRAMES:
+            self.add_scan(QueuedScan(topic, m.header_stamp_s(msg), np.asarray(msg.ranges, dtype=np.float32),
+                                     msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max,
+                                     time.monotonic() if arrived is None else arrived))
+        elif topic == "gamma":
+            self.add_gamma(GammaReading.from_message(msg))
 
     # -- output, for the render thread --------------------------------------------------------
 
@@ -218,8 +234,17 @@ class MapBuilder:
                 self.track.rates.append(float(rate))
                 self.stats.gamma_readings += 1
 
-    def _drain_scans(self) -> None:
-        while not self._stop.is_set():
+    def drain(self, *, final: bool = False) -> None:
+        """Place what can be placed now, in the caller's thread (offline replay: export, review).
+
+        Scans whose pose has not been fed yet stay queued for a later call; with ``final`` they
+        are counted unplaced. No waiting on the wall clock, unlike the live worker.
+        """
+        self._drain_gamma()
+        self._drain_scans(offline=True, final=final)
+
+    def _drain_scans(self, *, offline: bool = False, final: bool = False) -> None:
+        while offline or not self._stop.is_set():
             with self._live_lock:
                 if not self._scans:
                     self.stats.queue_len = 0
@@ -230,9 +255,12 @@ class MapBuilder:
             with self.lock:
                 pose = self.poses.sensor_at(SCAN_FRAMES[scan.topic], scan.stamp)
                 latest = self.poses.latest_stamp
-            if pose is None and latest is not None and scan.stamp > latest and time.monotonic() - scan.arrived < POSE_WAIT_S:
-                self._wake.wait(0.02)  # the pose at this stamp has not arrived yet
-                continue
+            if pose is None and latest is not None and scan.stamp > latest:
+                if offline and not final:
+                    return  # its pose comes later in the file
+                if not offline and time.monotonic() - scan.arrived < POSE_WAIT_S:
+                    self._wake.wait(0.02)  # the pose at this stamp has not arrived yet
+                    continue
             with self._live_lock:
                 if self._scans and self._scans[0] is scan:
                     self._scans.popleft()

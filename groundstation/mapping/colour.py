@@ -113,3 +113,8 @@ def gamma_colour_scale(v_min: float = 1.0, v_max: float = 1.0e4, per_decade: int
     values = sorted({v_min, v_max, *(v for v in inner if v_min < v < v_max)})
     cols = log_colours(np.asarray(values), v_min, v_max)
     return [ColourStop(v, tuple(int(c) for c in col), _label(v)) for v, col in zip(values, cols)]
+
+
+# The gamma colour scale shared by the live view and exports (counts/s): a colour means the
+# same rate all day and in every file.
+GAMMA_SCALE_CPS = (1.0, 1.0e4)

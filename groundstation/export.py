@@ -1,0 +1,160 @@
+"""Export a recorded mission: the point cloud (PLY or PCD, via open3d) and the gamma readings (CSV).
+
+The map is rebuilt by the station's own :class:`~groundstation.mapper.MapBuilder`, fed the
+recorded messages in file order, so an export is the map the operator saw live.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from groundstation.mapper import MapBuilder, MapConfig
+from groundstation.mapping.colour import GAMMA_SCALE_CPS, height_colours, log_colours
+from groundstation.mapping.gamma import SourceEstimate
+from groundstation.recording.reader import ReadReport, read_messages
+from robot_agent.description import RobotDescription
+from robot_agent.wire import messages as m
+from robot_agent.wire.messages import WireError
+
+ColourBy = Literal["height", "gamma"]
+CLOUD_SUFFIXES = (".ply", ".pcd")
+MAP_TOPICS = ("odom", "joint_states", "scan_front", "scan_top", "gamma")
+EXPORT_GAMMA_CAPACITY = 2_000_000  # 55 h of readings at 10 Hz, about 100 MB
+
+
+class ExportError(ValueError):
+    """An export that cannot be done as asked; one line."""
+
+
+@dataclass(slots=True)
+class Rebuilt:
+    builder: MapBuilder
+    report: ReadReport
+    first_stamp: float | None = None
+    last_stamp: float | None = None
+    messages_used: int = 0
+    bad_payloads: int = 0
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_stamp is None or self.last_stamp is None:
+            return 0.0
+        return self.last_stamp - self.first_stamp
+
+
+Progress = Callable[[int], None]
+
+
+def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
+                progress: Progress | None = None) -> Rebuilt:
+    """Replay the mission's telemetry into a MapBuilder; what cannot be read is reported, not fatal."""
+    if not voxel_size > 0:
+        raise ExportError(f"voxel size must be positive, got {voxel_size}")
+    # Every reading of the mission is kept (the live view keeps a bounded window).
+    builder = MapBuilder(desc, MapConfig(voxel_size=voxel_size, gamma_capacity=EXPORT_GAMMA_CAPACITY))
+    report = ReadReport(Path(path))
+    out = Rebuilt(builder, report)
+    for i, rec in enumerate(read_messages(path, report)):
+        if progress is not None and i % 500 == 0:
+            progress(i)
+        name = rec.topic.rsplit("/", 1)[-1]
+        if name not in MAP_TOPICS:
+            continue
+        try:
+            msg = m.decode(rec.data, rec.msgtype)
+        except WireError:
+            out.bad_payloads += 1
+            continue
+        stamp = m.header_stamp_s(msg)
+        out.first_stamp = stamp if out.first_stamp is None else min(out.first_stamp, stamp)
+        out.last_stamp = stamp if out.last_stamp is None else max(out.last_stamp, stamp)
+        builder.add_message(name, msg, arrived=stamp)
+        out.messages_used += 1
+        if name == "odom":  # a new pose: scans up to it can be placed
+            builder.drain()
+    builder.drain(final=True)
+    return out
+
+
+def map_arrays(builder: MapBuilder) -> tuple[np.ndarray, np.ndarray]:
+    """(points (N,3) float32, gamma values (N,) float32, NaN where none) of the whole map."""
+    vox = builder.voxels
+    pts, vals = [], []
+    for key in vox.chunk_keys():
+        p = vox.chunk_points(key)
+        v = vox.chunk_values(key)
+        pts.append(p)
+        vals.append(v if v is not None else np.full(len(p), np.nan, dtype=np.float32))
+    if not pts:
+        return np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
+    return np.concatenate(pts), np.concatenate(vals)
+
+
+def write_cloud(path: Path, points: np.ndarray, values: np.ndarray, colour_by: ColourBy,
+                remove_outliers: bool = False) -> int:
+    """Write the cloud with colours; returns the number of points written."""
+    import open3d as o3d
+
+    if path.suffix.lower() not in CLOUD_SUFFIXES:
+        raise ExportError(f"--cloud must end in .ply or .pcd, got {path.name!r}")
+    if colour_by == "height":
+        z = points[:, 2] if len(points) else np.zeros(0)
+        lo, hi = (float(z.min()), float(z.max())) if len(z) else (0.0, 1.0)
+        rgb = height_colours(z, lo, hi if hi > lo else lo + 1.0)
+    elif colour_by == "gamma":
+        rgb = log_colours(np.nan_to_num(values, nan=0.0), *GAMMA_SCALE_CPS)
+    else:
+        raise ExportError(f"--color must be height or gamma, got {colour_by!r}")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    cloud.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
+    if remove_outliers and len(points) > 20:
+        cloud, _ = cloud.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not o3d.io.write_point_cloud(str(path), cloud, write_ascii=False):
+        raise ExportError(f"open3d could not write {path}")
+    return len(cloud.points)
+
+
+GAMMA_COLUMNS = ("stamp_s", "x_m", "y_m", "z_m", "boresight_x", "boresight_y", "boresight_z",
+                 "counts", "live_time_s", "interval_s", "rate_cps")
+
+
+def write_gamma_csv(path: Path, builder: MapBuilder, estimate: SourceEstimate | None) -> int:
+    """Every reading with its detector position and boresight (odom frame), then the estimate.
+
+    The source estimate comes first as ``#`` comment lines (a CSV reader skips them with
+    ``comment='#'``); returns the number of readings written.
+    """
+    arrays = builder.gamma.arrays()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        if estimate is None:
+            f.write("# source estimate: none (too few readings or no source above background)\n")
+        else:
+            p, s = estimate.position, estimate.std_xyz
+            f.write(f"# source estimate: x {p[0]:.3f} y {p[1]:.3f} z {p[2]:.3f} m, "
+                    f"std {s[0]:.3f} {s[1]:.3f} {s[2]:.3f} m, activity {estimate.activity_bq:.4g} Bq, "
+                    f"from {estimate.n_readings} readings (single point source, maximum likelihood)\n")
+        w = csv.writer(f)
+        w.writerow(GAMMA_COLUMNS)
+        rates = arrays.rates()
+        for i in range(len(arrays)):
+            w.writerow([f"{arrays.stamps[i]:.3f}", *(f"{v:.4f}" for v in arrays.positions[i]),
+                        *(f"{v:.5f}" for v in arrays.boresights[i]), int(arrays.counts[i]),
+                        f"{arrays.live_time_s[i]:.5f}", f"{arrays.interval_s[i]:.4f}", f"{rates[i]:.3f}"])
+    return len(arrays)
+
+
+def stderr_progress(label: str) -> Progress:
+    def show(done: int) -> None:
+        print(f"\r{label}: {done} messages", end="", file=sys.stderr, flush=True)
+
+    return show
+

@@ -1,0 +1,79 @@
+"""``mirrax export FILE``: the point cloud (PLY/PCD) and the gamma readings (CSV) of a mission."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from robot_agent.commands import CommandError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="export a recorded mission's point cloud and gamma readings")
+    p.add_argument("file", type=Path, metavar="FILE", help="mission file (.mcap)")
+    p.add_argument("--cloud", type=Path, default=None, metavar="OUT", help="point cloud to write: .ply or .pcd")
+    p.add_argument("--voxel", type=float, default=0.02, metavar="M", help="voxel size in metres (default 0.02)")
+    p.add_argument("--color", choices=("height", "gamma"), default="height", help="point colours (default height)")
+    p.add_argument("--remove-outliers", action="store_true", help="statistical outlier removal (open3d)")
+    p.add_argument("--gamma", type=Path, default=None, metavar="OUT.csv", help="every gamma reading and the source estimate")
+    p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from groundstation.export import ExportError, map_arrays, rebuild_map, write_cloud, write_gamma_csv
+    from groundstation.recording.reader import MissionFileError
+    from robot_agent.description import DescriptionError, load_description
+
+    if args.cloud is None and args.gamma is None:
+        raise CommandError("nothing to export: give --cloud OUT.ply|OUT.pcd and/or --gamma OUT.csv")
+    if args.cloud is not None and args.cloud.suffix.lower() not in (".ply", ".pcd"):
+        raise CommandError(f"--cloud must end in .ply or .pcd, got {args.cloud.name!r}")
+    if not args.file.exists():
+        raise CommandError(f"{args.file}: no such file")
+    try:
+        desc = load_description(args.description)
+    except DescriptionError as exc:
+        raise CommandError(str(exc)) from None
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    bar = tqdm(desc="reading mission", unit=" msg", file=sys.stderr, mininterval=0.5)
+    last = [0]
+
+    def progress(done: int) -> None:
+        bar.update(done - last[0])
+        last[0] = done
+
+    try:
+        rebuilt = rebuild_map(desc, args.file, args.voxel, progress)
+    except (MissionFileError, ExportError) as exc:
+        raise CommandError(str(exc)) from None
+    finally:
+        bar.close()
+    report = rebuilt.report
+    if not report.complete:
+        print(f"mirrax export: {args.file} is truncated ({report.error}); exporting the {report.messages} "
+              "messages that could be read", file=sys.stderr)
+    stats = rebuilt.builder.stats
+    print(f"mission {rebuilt.duration_s:.1f} s: {stats.scans_placed} scans placed "
+          f"({stats.scans_unplaced} without a pose), {len(rebuilt.builder.voxels)} voxels of {args.voxel} m, "
+          f"{len(rebuilt.builder.gamma)} gamma readings")
+    try:
+        if args.cloud is not None:
+            pts, vals = map_arrays(rebuilt.builder)
+            n = write_cloud(args.cloud, pts, vals, args.color, args.remove_outliers)
+            print(f"wrote {args.cloud}: {n} points, coloured by {args.color}"
+                  + (f" ({len(pts) - n} outliers removed)" if args.remove_outliers else ""))
+        if args.gamma is not None:
+            print("estimating the source ...", file=sys.stderr)
+            estimate = rebuilt.builder.estimator.estimate(rebuilt.builder.gamma, rebuilt.builder.voxels)
+            n = write_gamma_csv(args.gamma, rebuilt.builder, estimate)
+            print(f"wrote {args.gamma}: {n} readings; source estimate "
+                  + ("none" if estimate is None else "at ({:.2f}, {:.2f}, {:.2f}) m".format(*estimate.position)))
+    except ExportError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"export took {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
