@@ -1,0 +1,52 @@
+"""Export speed as a multiple of the mission's real duration, against the raw read of the same file.
+
+Records a simulated survey (stop, sweep, drive, sweep; both LiDARs and the detector), then times
+reading every message of the file (no decoding) and a full export (decode, rebuild the map,
+write a PLY, estimate the source, write the gamma CSV).
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from groundstation.export import map_arrays, rebuild_map, write_cloud, write_gamma_csv
+from groundstation.recording.reader import ReadReport, read_messages
+from groundstation.recording.simulate import record_simulated_mission
+from robot_agent.description import load_description
+
+SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
+
+
+def main() -> None:
+    desc = load_description()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "survey.mcap"
+        t0 = time.perf_counter()
+        recorder, _ = record_simulated_mission(desc, path, SECONDS)
+        t_rec = time.perf_counter() - t0
+        size = path.stat().st_size
+        t0 = time.perf_counter()
+        report = ReadReport(path)
+        n = sum(1 for _ in read_messages(path, report))
+        t_read = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rebuilt = rebuild_map(desc, path)
+        t_map = time.perf_counter() - t0
+        pts, vals = map_arrays(rebuilt.builder)
+        write_cloud(Path(tmp) / "cloud.ply", pts, vals, "height")
+        est = rebuilt.builder.estimator.estimate(rebuilt.builder.gamma, rebuilt.builder.voxels)
+        write_gamma_csv(Path(tmp) / "gamma.csv", rebuilt.builder, est)
+        t_export = time.perf_counter() - t0
+    dur = rebuilt.duration_s
+    print(f"simulated mission: {dur:.1f} s, {n} messages, {size / 1e6:.1f} MB (recorded in {t_rec:.1f} s)")
+    print(f"  raw read      {t_read:6.2f} s  = {dur / t_read:6.1f}x real time  ({size / 1e6 / t_read:.1f} MB/s, {n / t_read:.0f} msg/s)")
+    print(f"  full export   {t_export:6.2f} s  = {dur / t_export:6.1f}x real time  (map rebuild {t_map:.2f} s, "
+          f"{len(pts)} voxels, {rebuilt.builder.stats.scans_placed} scans)")
+    print(f"  export / raw read time: {t_export / t_read:.1f}")
+
+
+if __name__ == "__main__":
+    main()
