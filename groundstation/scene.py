@@ -236,6 +236,56 @@ class SceneView:
         self._trail_blocks = []
         self._trail = self._trail[-1:]
 
+    def set_trail(self, points: list[tuple[float, float]]) -> None:
+        """Redraw the whole trail from ``points`` (review mode: after a jump in time)."""
+        for h in self._trail_blocks:
+            h.remove()
+        self._trail_blocks = []
+        self._trail = []
+        pts = list(points)
+        if len(pts) < 2:
+            self._trail = pts[-1:]
+            return
+        self._trail = pts[:-1]
+        n = len(self._trail)
+        # all complete blocks but the last one the next point extends, then the usual path
+        for block in range(max(0, (n - 1) // TRAIL_BLOCK)):
+            start = block * TRAIL_BLOCK
+            seg_pts = np.array(self._trail[start:start + TRAIL_BLOCK + 1], dtype=np.float32)
+            seg = np.stack((np.column_stack((seg_pts[:-1], np.full(len(seg_pts) - 1, 0.003))),
+                            np.column_stack((seg_pts[1:], np.full(len(seg_pts) - 1, 0.003)))), axis=1)
+            self._trail_blocks.append(self.scene.add_line_segments(
+                f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0, thickness_units="screen",
+                visible=self.view.show_trail))
+        self._trail.append((float("inf"), float("inf")))  # never within 2 cm: the last point is drawn
+        self._trail.pop()
+        self._trail.append(pts[-1])
+        self._trail.pop()
+        self._update_trail_force(*pts[-1])
+
+    def _update_trail_force(self, x: float, y: float) -> None:
+        last = self._trail[-1] if self._trail else None
+        if last is not None and math.hypot(x - last[0], y - last[1]) < 0.02:
+            self._trail.append((x, y))  # thinning already happened upstream: keep it
+            self._trail.pop()
+        self._trail.append((x, y))
+        self._trail.pop()
+        self._trail.append((x, y))
+        n = len(self._trail)
+        if n < 2:
+            return
+        block = (n - 2) // TRAIL_BLOCK
+        start = block * TRAIL_BLOCK
+        pts = np.array(self._trail[start:], dtype=np.float32)
+        seg = np.stack((np.column_stack((pts[:-1], np.full(len(pts) - 1, 0.003))),
+                        np.column_stack((pts[1:], np.full(len(pts) - 1, 0.003)))), axis=1)
+        handle = self.scene.add_line_segments(f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0,
+                                              thickness_units="screen", visible=self.view.show_trail)
+        if block < len(self._trail_blocks):
+            self._trail_blocks[block] = handle
+        else:
+            self._trail_blocks.append(handle)
+
     def set_trail_visible(self, visible: bool) -> None:
         self.view.show_trail = visible
         for h in self._trail_blocks:
