@@ -43,9 +43,13 @@ NOTICE_COLOURS = {"refusal": "red", "fault": "orange", "warning": "yellow", "inf
 
 class StationApp:
     def __init__(self, desc: RobotDescription, link: RobotLink, *, host: str = "127.0.0.1", port: int = 8080,
-                 gamepad: bool = True) -> None:
+                 gamepad: bool = True, review: bool = False) -> None:
+        """``review``: ``link`` is a :class:`~groundstation.review.MissionReplay` (a recorded
+        mission): a Timeline replaces every control that would command a robot."""
         self.desc = desc
         self.link = link
+        self.review = review
+        gamepad = gamepad and not review
         self.host = host
         self.requested_port = port
         self.urdf_text = build_urdf(desc)
@@ -80,6 +84,8 @@ class StationApp:
                                    brand_color=(255, 140, 0))
         self.scene_view = SceneView(server, self.desc, self.urdf_text, self.link.mapper)
         self._build_view_controls()
+        if self.review:
+            self._build_timeline()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         server.scene.on_click()(self._on_scene_click)
@@ -140,6 +146,74 @@ class StationApp:
         clear.on_click(lambda e: sv.clear_trail())
         centre.on_click(lambda e: e.client is not None and self._aim_camera(e.client, self.link.snapshot().pose))
 
+    # -- review mode: the timeline (server-scoped: one replay, every browser sees the same t) ----
+
+    def _build_timeline(self) -> None:
+        from groundstation.review import SPEEDS
+
+        gui = self.server.gui
+        rp = self.link
+        self._map_generation = rp.map_generation
+        self._seek_seq = rp.seek_seq
+        self._shown_t: float | None = None
+        self._shown_playing: bool | None = None
+        speeds = [f"{s:g}x" for s in SPEEDS]
+        with gui.add_folder("Timeline", order=2):
+            self.tl_text = gui.add_html("", order=0)
+            self.tl_play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, color="green")
+            self.tl_speed = gui.add_dropdown("Speed", speeds, initial_value="1x")
+            self.tl_slider = gui.add_slider("Time (s)", 0.0, max(math.ceil(rp.duration / 0.05) * 0.05, 0.05), 0.05, 0.0)
+            self.tl_goto = gui.add_number("Go to time (s)", 0.0, min=0.0, max=round(rp.duration, 2) + 0.01, step=0.01)
+
+        def on_play(event) -> None:
+            if rp.playing:
+                rp.pause()
+            else:
+                rp.play()
+            self._refresh_timeline(force=True)
+
+        def on_slider(event) -> None:
+            if event.client_id is not None:  # the server moving the slider along is not a seek
+                rp.request_seek(float(self.tl_slider.value))
+
+        def on_goto(event) -> None:
+            if event.client_id is not None:
+                rp.request_seek(float(self.tl_goto.value))
+
+        self.tl_play.on_click(on_play)
+        self.tl_speed.on_update(lambda e: rp.set_speed(float(self.tl_speed.value.rstrip("x"))))
+        self.tl_slider.on_update(on_slider)
+        self.tl_goto.on_update(on_goto)
+        self._refresh_timeline(force=True)
+
+    def _refresh_timeline(self, force: bool = False) -> None:
+        rp = self.link
+        (t, snap), playing = rp.view(), rp.playing
+        if playing != self._shown_playing:
+            self._shown_playing = playing
+            self.tl_play.label = "Pause" if playing else "Play"
+            self.tl_play.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
+            self.tl_play.color = "yellow" if playing else "green"
+        if not force and t == self._shown_t:
+            return
+        self._shown_t = t
+        if abs(float(self.tl_slider.value) - t) > 0.025:
+            self.tl_slider.value = round(t / 0.05) * 0.05
+        pose = snap.pose
+        where = (f" · x {pose[0]:.3f} m · y {pose[1]:.3f} m · θ {math.degrees(pose[2]):.1f}°"
+                 if pose is not None else " · no pose yet")
+        self.tl_text.content = (f'<div style="font-size:0.9em;padding:2px 2px;font-family:monospace">'
+                                f"t {t:.3f} s / {rp.duration:.2f} s{where}</div>")
+
+    def _review_tick(self, sv: SceneView) -> None:
+        rp = self.link
+        if rp.map_generation != self._map_generation:
+            self._map_generation = rp.map_generation
+            sv.reset_map(rp.mapper)
+        if rp.seek_seq != self._seek_seq:
+            self._seek_seq = rp.seek_seq
+            sv.set_trail(rp.track_xy())
+
     # -- browsers -------------------------------------------------------------------------------
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
@@ -149,6 +223,8 @@ class StationApp:
         pose = self.link.snapshot().pose
         if pose is not None:
             self._aim_camera(client, pose)
+        for notice in getattr(self.link, "load_notices", ()):
+            panel.notify(notice.title, notice.body, NOTICE_COLOURS.get(notice.level, "gray"))
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._panels_lock:
@@ -238,6 +314,8 @@ class StationApp:
 
     def _render_tick(self, now: float, due: dict[str, float]) -> None:
         sv = self.scene_view
+        if self.review:
+            self._review_tick(sv)
         snap = self.link.snapshot()
         if snap.pose is not None and not self._camera_set:
             self._camera_set = True
@@ -274,6 +352,8 @@ class StationApp:
         self._flush_notices(now)
         if now >= due["panels"]:
             due["panels"] = now + 0.25
+            if self.review:
+                self._refresh_timeline()
             status_md, detail_md = self._status_text(snap)
             for panel in self._panels():
                 panel.update_status(status_md, detail_md, snap)
@@ -308,7 +388,12 @@ class StationApp:
         drawn = self.scene_view.drawn_joints
         legs = f"φ1 {math.degrees(drawn.get('leg_1', 0.0)):.1f}°, φ2 {math.degrees(drawn.get('leg_2', 0.0)):.1f}°"
         dot = '<span style="color:{c};font-size:1.1em">&#9679;</span>'
-        if snap.connected:
+        if self.review:
+            rp = self.link
+            state = f"playing {rp.speed:g}x" if rp.playing else "paused"
+            link_txt = (f"{dot.format(c='#4dabf7')} <b>REVIEW</b> · {html.escape(rp.path.name)} · "
+                        f"t {rp.t:.1f} / {rp.duration:.1f} s · {state}")
+        elif snap.connected:
             lat = f"{snap.latency_ms:.0f} ms" if snap.latency_ms is not None else "–"
             link_txt = f"{dot.format(c='#2fb344')} <b>connected</b> · latency {lat}"
         elif math.isfinite(snap.age_s):
@@ -322,7 +407,8 @@ class StationApp:
                     "E-STOP LATCHED</span> · ") if st.estop else ""
             line2 = f"{stop}mode <b>{st.mode}</b> · battery {st.battery_v:.1f} V · loop {st.loop_hz:.0f} Hz"
         pilot = self.pilot.pilot
-        line3 = f"drawn legs {legs} · pilot {'client ' + str(pilot) if pilot is not None else 'none'}"
+        line3 = f"drawn legs {legs} · " + ("recorded mission: no robot to command" if self.review else
+                                           f"pilot {'client ' + str(pilot) if pilot is not None else 'none'}")
         last = ""
         if st is not None and st.last_command:
             colour = "#ff8787" if st.last_outcome.startswith("refused") else "#8ce99a"

@@ -49,8 +49,12 @@ class ClientPanel:
         self._ghost_frame = None
         self._ghost_visible = False
         self._ghost_pose: tuple | None = None
-        self._build()
-        self.refresh_pilot()
+        self.review = bool(getattr(app, "review", False))
+        if self.review:
+            self._build_review()
+        else:
+            self._build()
+            self.refresh_pilot()
 
     # -- building -------------------------------------------------------------------------------
 
@@ -130,6 +134,15 @@ class ClientPanel:
             self.detail_md = gui.add_markdown("")
         self._update_preview()
 
+    def _build_review(self) -> None:
+        """Review mode: a recorded mission, no robot: status only, nothing that commands."""
+        gui = self.client.gui
+        self.banner = gui.add_markdown("**REVIEW** — a recorded mission; nothing here commands a robot.", order=0)
+        self.status_md = gui.add_html("", order=4)
+        tabs = gui.add_tab_group(order=5)
+        with tabs.add_tab("Status", viser.Icon.HEART_RATE_MONITOR):
+            self.detail_md = gui.add_markdown("")
+
     # -- pilot lock -------------------------------------------------------------------------------
 
     @property
@@ -137,6 +150,8 @@ class ClientPanel:
         return self.app.pilot.is_pilot(self.id)
 
     def refresh_pilot(self) -> None:
+        if self.review:
+            return
         pilot = self.app.pilot.pilot
         mine = pilot == self.id
         for h in self._pilot_controls:
@@ -230,6 +245,8 @@ class ClientPanel:
             self.app.cancel_goal()
 
     def on_scene_click(self, origin, direction) -> None:
+        if self.review:
+            return
         if not (self.is_pilot and self.click_to_go.value):
             return
         self.app.go_to_click(self.id, origin, direction)
@@ -355,6 +372,8 @@ class ClientPanel:
         if detail_md != self._last_detail_md:
             self._last_detail_md = detail_md
             self.detail_md.content = detail_md
+        if self.review:
+            return
         st = snap.status
         if st is not None and self.port_transit.value != st.port_transit:
             self.port_transit.value = st.port_transit

@@ -241,50 +241,45 @@ class SceneView:
         for h in self._trail_blocks:
             h.remove()
         self._trail_blocks = []
-        self._trail = []
-        pts = list(points)
-        if len(pts) < 2:
-            self._trail = pts[-1:]
-            return
-        self._trail = pts[:-1]
-        n = len(self._trail)
-        # all complete blocks but the last one the next point extends, then the usual path
-        for block in range(max(0, (n - 1) // TRAIL_BLOCK)):
-            start = block * TRAIL_BLOCK
-            seg_pts = np.array(self._trail[start:start + TRAIL_BLOCK + 1], dtype=np.float32)
-            seg = np.stack((np.column_stack((seg_pts[:-1], np.full(len(seg_pts) - 1, 0.003))),
-                            np.column_stack((seg_pts[1:], np.full(len(seg_pts) - 1, 0.003)))), axis=1)
-            self._trail_blocks.append(self.scene.add_line_segments(
-                f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0, thickness_units="screen",
-                visible=self.view.show_trail))
-        self._trail.append((float("inf"), float("inf")))  # never within 2 cm: the last point is drawn
-        self._trail.pop()
-        self._trail.append(pts[-1])
-        self._trail.pop()
-        self._update_trail_force(*pts[-1])
-
-    def _update_trail_force(self, x: float, y: float) -> None:
-        last = self._trail[-1] if self._trail else None
-        if last is not None and math.hypot(x - last[0], y - last[1]) < 0.02:
-            self._trail.append((x, y))  # thinning already happened upstream: keep it
-            self._trail.pop()
-        self._trail.append((x, y))
-        self._trail.pop()
-        self._trail.append((x, y))
+        self._trail = [(float(x), float(y)) for x, y in points]
         n = len(self._trail)
         if n < 2:
             return
-        block = (n - 2) // TRAIL_BLOCK
-        start = block * TRAIL_BLOCK
-        pts = np.array(self._trail[start:], dtype=np.float32)
-        seg = np.stack((np.column_stack((pts[:-1], np.full(len(pts) - 1, 0.003))),
-                        np.column_stack((pts[1:], np.full(len(pts) - 1, 0.003)))), axis=1)
-        handle = self.scene.add_line_segments(f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0,
-                                              thickness_units="screen", visible=self.view.show_trail)
-        if block < len(self._trail_blocks):
-            self._trail_blocks[block] = handle
-        else:
-            self._trail_blocks.append(handle)
+        for block in range((n - 2) // TRAIL_BLOCK + 1):  # the same blocks _update_trail makes
+            start = block * TRAIL_BLOCK
+            pts = np.array(self._trail[start:start + TRAIL_BLOCK + 1], dtype=np.float32)
+            seg = np.stack((np.column_stack((pts[:-1], np.full(len(pts) - 1, 0.003))),
+                            np.column_stack((pts[1:], np.full(len(pts) - 1, 0.003)))), axis=1)
+            self._trail_blocks.append(self.scene.add_line_segments(
+                f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0, thickness_units="screen",
+                visible=self.view.show_trail))
+
+    def reset_map(self, mapper: MapBuilder) -> None:
+        """Show another map builder's map (review mode: rebuilt for an earlier time): every chunk
+        is redrawn, chunks it does not have are removed, and the scans and gamma layer restart."""
+        self.mapper = mapper
+        ch = self.chunks
+        ch.mapper = mapper
+        keep = mapper.all_chunks()
+        for key in [k for k in ch.nodes if k not in keep]:
+            ch.nodes.pop(key).remove()
+            ch.points_shown -= ch._sizes.pop(key, 0)  # noqa: SLF001
+        ch.pending.clear()
+        mapper.take_dirty()
+        ch.mark(sorted(keep))
+        for h in self._scan_nodes.values():
+            h.remove()
+        self._scan_nodes = {}
+        self._scan_stamps = {}
+        for h in self._gamma_blocks:
+            h.remove()
+        self._gamma_blocks = []
+        self._gamma_drawn = 0
+        self._estimate_seq = 0
+        for name in ("/gamma/source", "/gamma/region"):
+            h = self.scene.get_handle_by_name(name)
+            if h is not None:
+                h.remove()
 
     def set_trail_visible(self, visible: bool) -> None:
         self.view.show_trail = visible

@@ -22,6 +22,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "robot_agent.commands.station",
     "robot_agent.commands.demo",
     "robot_agent.commands.record",
+    "robot_agent.commands.review",
     "robot_agent.commands.export",
 )
 

@@ -1,0 +1,61 @@
+"""``mirrax review``: a recorded mission in the ground station web app, with a timeline."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from robot_agent.commands import CommandError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("review", help="replay a recorded mission (MCAP) in the ground station web app")
+    p.add_argument("file", type=Path, metavar="FILE", help="mission file (.mcap), finished or truncated")
+    p.add_argument("--host", default="127.0.0.1", help="web server address (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="web server port (default 8080; the next free one if taken)")
+    p.add_argument("--voxel-size", type=float, default=0.02, metavar="M", help="map voxel size (default 0.02 m)")
+    p.add_argument("--max-voxels", type=int, default=5_000_000, metavar="N", help="map memory bound (default 5000000)")
+    p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from robot_agent.commands.station import map_config, wait_for_signal
+    from robot_agent.description import DescriptionError, load_description
+
+    if not 0 <= args.port <= 65535:
+        raise CommandError(f"--port must be in [0, 65535], got {args.port}")
+    config = map_config(args)
+    from groundstation.review import ReviewError, open_replay
+
+    try:
+        desc = load_description(Path(args.description) if args.description else None)
+    except DescriptionError as exc:
+        raise CommandError(str(exc)) from None
+    try:
+        replay = open_replay(args.file, desc, map_config=config, progress=sys.stderr)
+    except ReviewError as exc:
+        raise CommandError(str(exc).splitlines()[0]) from None
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from groundstation.app import StationApp
+
+    for notice in replay.load_notices:
+        print(f"mirrax review: {notice.title.lower()}: {notice.body}", file=sys.stderr)
+    replay.start()
+    app = StationApp(desc, replay, host=args.host, port=args.port, gamepad=False, review=True)
+    try:
+        app.start()
+    except OSError as exc:
+        replay.close()
+        raise CommandError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
+    state = "complete" if replay.report.complete else "truncated"
+    print(f"MIRRAX review: open {app.url} ({args.file.name}: {replay.duration:.1f} s, "
+          f"{replay.report.messages:,} messages, {state})", flush=True)
+    try:
+        wait_for_signal()
+    finally:
+        app.close()
+        replay.close()
+    return 0

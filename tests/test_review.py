@@ -1,0 +1,285 @@
+"""Mission review: a recorded simulated mission replayed at chosen times, in process and through
+``mirrax review`` in a headless Chromium."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundstation.recording.live import NamespaceRecorder
+from groundstation.recording.reader import read_messages
+from groundstation.recording.writer import MissionMetadata, MissionRecorder
+from groundstation.review import MissionReplay, ReviewError, open_replay
+from robot_agent.agent.clock import SimClock
+from robot_agent.agent.loop import Agent
+from robot_agent.agent.simulated import SimulatedMirrax
+from robot_agent.model.urdf import build_urdf
+from robot_agent.sim.world import load_world
+from robot_agent.wire import messages as m
+from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+
+pytestmark = pytest.mark.timeout(150)
+
+ROOT = Path(__file__).resolve().parents[1]
+NS = "rev"
+
+
+def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2) -> Path:
+    """A simulated agent on a free loopback port, driven forward with cmd_vel while recorded."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    clock = SimClock(start=time.time(), time_scale=1.0)
+    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
+    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), NS)
+    agent = Agent(desc, sim.bus, clock, wire=wire, sim=sim)
+    agent.start()
+    try:
+        client = Bus.open(ZenohOptions.tool(connect=[endpoint]), NS)
+        meta = MissionMetadata("MIRRAX", operator="test", site="cell", namespace=NS, robot_description=build_urdf(desc))
+        rec = MissionRecorder(path, meta)
+        live = NamespaceRecorder(client.session, NS, rec)
+        try:
+            client.wait_matched("cmd_vel", 2.0)
+            time.sleep(0.3)  # a still start
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                client.publish("cmd_vel", m.twist(vx, 0.0, 0.0))
+                time.sleep(0.05)
+            client.publish("cmd_vel", m.twist(0.0, 0.0, 0.0))
+            time.sleep(0.3)
+        finally:
+            live.close()
+            rec.close()
+            client.close()
+    finally:
+        agent.stop()
+        wire.close()
+    return path
+
+
+def recorded_odom(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps, poses x y theta) of every odom message in the file, straight from the file."""
+    rows = []
+    for rec in read_messages(path):
+        if rec.topic.endswith("/odom"):
+            msg = m.decode(rec.data, rec.msgtype)
+            rows.append((m.header_stamp_s(msg), *m.odometry_to_pose2d(msg)))
+    rows.sort()
+    a = np.array(rows)
+    return a[:, 0], a[:, 1:]
+
+
+def odom_at(odom, stamp: float) -> np.ndarray:
+    stamps, poses = odom
+    i = int(np.searchsorted(stamps, stamp, side="right")) - 1
+    return poses[max(i, 0)]
+
+
+@pytest.fixture(scope="module")
+def mission(desc, tmp_path_factory) -> Path:
+    return record_mission(desc, tmp_path_factory.mktemp("review") / "mission.mcap")
+
+
+@pytest.fixture(scope="module")
+def odom(mission):
+    return recorded_odom(mission)
+
+
+# -- unit: MissionReplay --------------------------------------------------------------------------
+
+
+def test_pose_at_t_is_the_recorded_odom(desc, mission, odom):
+    replay = MissionReplay(mission, desc, progress=None)
+    try:
+        assert 3.0 < replay.duration < 6.0
+        moved = odom[1][-1, 0] - odom[1][0, 0]
+        assert moved > 0.3, f"the robot drove {moved:.2f} m only"
+        for t in (0.0, 1.0, 2.5, 3.3, 1.2, replay.duration):  # forward, then back, then to the end
+            replay.seek(t)
+            assert replay.t == pytest.approx(t)
+            pose = replay.snapshot().pose
+            want = odom_at(odom, replay.start_stamp + t)
+            assert math.hypot(pose[0] - want[0], pose[1] - want[1]) < 0.01, (t, pose, want)
+            assert abs(math.remainder(pose[2] - want[2], math.tau)) < 0.01
+            assert replay.snapshot().connected
+        assert replay.snapshot().status is not None and replay.snapshot().joints
+    finally:
+        replay.close()
+
+
+def test_seek_back_then_forward_gives_the_straight_map(desc, mission):
+    straight = MissionReplay(mission, desc, progress=None)
+    jumpy = MissionReplay(mission, desc, progress=None, keyframe_s=0.5)  # rebuilds start from snapshots
+    try:
+        t = 0.8 * straight.duration
+        straight.seek(t)
+        n = straight.mapper.stats.voxels
+        assert n > 1000 and straight.mapper.stats.scans_placed > 50
+        jumpy.seek(straight.duration)
+        gen = jumpy.map_generation
+        jumpy.seek(0.3 * t)  # back: rebuilt
+        assert jumpy._keyframes  # noqa: SLF001
+        assert jumpy.map_generation == gen + 1
+        assert jumpy.mapper.stats.voxels < n
+        for step in (0.5, 0.7, 1.0):  # forward in steps: fed on
+            jumpy.seek(step * t)
+        assert jumpy.map_generation == gen + 1
+        jumpy.seek(0.75 * t)
+        jumpy.seek(t)  # back from a snapshot, then forward
+        assert jumpy.mapper.stats.voxels == n
+        assert jumpy.mapper.stats.scans_placed == straight.mapper.stats.scans_placed
+        assert set(jumpy.mapper.all_chunks()) == set(straight.mapper.all_chunks())
+        assert jumpy.last_rebuild_s < 2.0
+    finally:
+        straight.close()
+        jumpy.close()
+
+
+def test_play_advances_and_stops_at_the_end(desc, mission):
+    replay = MissionReplay(mission, desc, progress=None)
+    replay.start()
+    try:
+        replay.request_seek(replay.duration - 0.4)
+        deadline = time.monotonic() + 5
+        while abs(replay.t - (replay.duration - 0.4)) > 1e-6 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        replay.set_speed(2.0)
+        replay.play()
+        deadline = time.monotonic() + 5
+        while replay.playing and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not replay.playing and replay.t == pytest.approx(replay.duration)
+    finally:
+        replay.close()
+
+
+def test_truncated_and_bad_files(desc, mission, tmp_path):
+    data = mission.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    replay = open_replay(cut, desc, progress=None)
+    try:
+        assert not replay.report.complete
+        assert replay.load_notices and "Recording truncated" == replay.load_notices[0].title
+        assert 0.5 < replay.duration < MissionReplay(mission, desc, progress=None).duration
+    finally:
+        replay.close()
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("this is not a recording")
+    with pytest.raises(ReviewError, match="not an MCAP file"):
+        open_replay(bad, desc, progress=None)
+    with pytest.raises(ReviewError, match="no such file"):
+        open_replay(tmp_path / "missing.mcap", desc, progress=None)
+
+
+def test_cli_errors_are_one_line(mission, tmp_path):
+    mirrax = str(Path(sys.executable).with_name("mirrax"))
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n garbage")
+    for path, text in ((tmp_path / "missing.mcap", "no such file"), (bad, "not an MCAP file")):
+        out = subprocess.run([mirrax, "review", str(path), "--port", "0"], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, out
+        lines = out.stderr.strip().splitlines()
+        assert len(lines) == 1 and text in lines[0] and lines[0].startswith("mirrax review:"), out.stderr
+
+
+# -- end to end: mirrax review in a headless Chromium ---------------------------------------------
+
+
+@pytest.fixture
+def review_server(mission):
+    from test_station_e2e import wait_until
+
+    port = free_tcp_port()
+    proc = subprocess.Popen([sys.executable, "-m", "robot_agent.cli", "review", str(mission), "--port", str(port)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines: list[str] = []
+    stderr: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    threading.Thread(target=lambda: stderr.extend(proc.stderr), daemon=True).start()
+    try:
+        wait_until(lambda: lines or proc.poll() is not None, 60, "the review's URL line")
+        assert proc.poll() is None, f"review exited: {''.join(stderr)[-2000:]}"
+        url = f"http://127.0.0.1:{port}"
+        assert lines[0].startswith(f"MIRRAX review: open {url}"), lines
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, "".join(stderr)[-2000:]
+
+
+POSE_RE = re.compile(r"t (-?[\d.]+) s / [\d.]+ s · x (-?[\d.]+) m · y (-?[\d.]+) m")
+
+
+def shown_pose(page) -> tuple[float, float, float] | None:
+    text = page.locator("body").inner_text()
+    hit = POSE_RE.search(text)
+    return tuple(float(v) for v in hit.groups()) if hit else None
+
+
+def set_time(page, t: float) -> None:
+    box = page.get_by_label("Go to time (s)")
+    box.click()
+    box.press("Control+a")
+    box.press_sequentially(f"{t:.2f}")
+    box.press("Enter")
+
+
+def test_review_in_the_browser(review_server, odom, desc, mission):
+    from PIL import Image  # noqa: F401 - canvas_png needs it
+    from playwright.sync_api import sync_playwright
+    from test_station_e2e import CHROMIUM, CHROMIUM_ARGS, canvas_png, wait_until
+
+    if not CHROMIUM.exists():
+        pytest.skip("chromium is not installed")
+    start = MissionReplay(mission, desc, progress=None)
+    start_stamp, duration = start.start_stamp, start.duration
+    start.close()
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_context(viewport={"width": 1100, "height": 720}).new_page()
+            page.goto(review_server)
+            page.get_by_text("REVIEW", exact=False).first.wait_for(timeout=30_000)
+            # no robot: nothing that commands one
+            for name in ("STOP", "Take control", "Apply legs", "Apply arm"):
+                assert page.get_by_role("button", name=name, exact=True).count() == 0, name
+            assert page.get_by_label("Drive enabled").count() == 0
+            assert page.get_by_role("button", name="Play", exact=True).is_visible()
+            for t in (2.0, 0.9 * duration, 1.0):
+                set_time(page, t)
+
+                def at_t(t=t):
+                    got = shown_pose(page)
+                    return got if got is not None and abs(got[0] - t) < 0.006 else None
+
+                shown_t, x, y = wait_until(at_t, 10, f"the page at t = {t:.2f} s")
+                want = odom_at(odom, start_stamp + shown_t)
+                assert math.hypot(x - want[0], y - want[1]) < 0.01, (t, (x, y), want)
+
+            def drawn():
+                img = canvas_png(page)
+                colours = len(np.unique(img.reshape(-1, 3)[::7], axis=0))
+                return colours > 40 and float(img.std()) > 8.0
+
+            wait_until(drawn, 30, "a canvas with the robot, the grid and the map on it", interval=0.5)
+            # play runs the clock on
+            page.get_by_role("button", name="Play", exact=True).click()
+            wait_until(lambda: (shown_pose(page) or (0,))[0] > 1.3, 10, "the time to advance while playing")
+            page.get_by_role("button", name="Pause", exact=True).click()
+        finally:
+            browser.close()
