@@ -43,8 +43,8 @@ def main() -> int:
     agent.start()
     web_port = free_tcp_port()
     station_args = argparse.Namespace(host="127.0.0.1", port=web_port, voxel_size=0.02, max_voxels=5_000_000,
-                                      no_gamepad=True, ns="mirrax")
-    link, app = start_station(station_args, ZenohOptions.tool(connect=[endpoint]), agent.desc)
+                                      no_gamepad=True, ns="mirrax", no_record=True)
+    link, app, _ = start_station(station_args, ZenohOptions.tool(connect=[endpoint]), agent.desc)
     tool = Bus.open(ZenohOptions.tool(connect=[endpoint]), "mirrax")
     lock = threading.Lock()
     received = {"bytes": 0, "frames": 0}

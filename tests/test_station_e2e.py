@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.recording.reader import inspect
+
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
@@ -101,10 +103,11 @@ def chromium() -> Path:
 
 
 @pytest.fixture(scope="module")
-def demo():
+def demo(tmp_path_factory):
     web_port, zenoh_port = free_tcp_port(), free_tcp_port()
+    missions = tmp_path_factory.mktemp("missions")
     cmd = [sys.executable, "-m", "robot_agent.cli", "demo", "--port", str(web_port), "--zenoh-port", str(zenoh_port),
-           "--no-gamepad"]
+           "--no-gamepad", "--record", str(missions)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines: list[str] = []
@@ -125,6 +128,12 @@ def demo():
             proc.kill()
             proc.wait()
     assert len(lines) == 1, f"the demo printed more than its URL line: {lines}"
+    # the station recorded the whole session (on by default) and finished the file on exit
+    files = sorted(missions.glob("mission-*.mcap"))
+    assert len(files) == 1, files
+    report = inspect(files[0])
+    assert report.complete and report.messages > 1000
+    assert {"/mirrax/odom", "/mirrax/scan_top", "/mirrax/cmd_vel", "/mirrax/estop"} <= set(report.topics)
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from robot_agent.commands import CommandError
-from robot_agent.commands.station import add_web_arguments, start_station, wait_for_signal
+from robot_agent.commands.station import add_web_arguments, start_station, stop_station, wait_for_signal
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,19 +62,18 @@ def run(args: argparse.Namespace) -> int:
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     agent = None
-    link = app = None
+    link = app = recording = None
     try:
         agent = build_agent(agent_args, wire)
         agent.start()
-        link, app = start_station(args, ZenohOptions.tool(connect=[endpoint]), agent.desc)
+        link, app, recording = start_station(args, ZenohOptions.tool(connect=[endpoint]), agent.desc)
         print(f"MIRRAX demo: open {app.url}", flush=True)
         log.info("simulated agent on %s, namespace %r", endpoint, args.ns)
+        if recording is not None:
+            print(f"mirrax demo: recording to {recording.recorder.path}", file=sys.stderr, flush=True)
         wait_for_signal(args.duration)
     finally:
-        if app is not None:
-            app.close()
-        if link is not None:
-            link.close()
+        stop_station(link, app, recording)
         if agent is not None:
             agent.stop()
         wire.close()

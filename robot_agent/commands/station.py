@@ -18,6 +18,11 @@ def add_web_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--voxel-size", type=float, default=0.02, metavar="M", help="map voxel size (default 0.02 m)")
     p.add_argument("--max-voxels", type=int, default=5_000_000, metavar="N", help="map memory bound (default 5000000)")
     p.add_argument("--no-gamepad", action="store_true", help="do not look for a gamepad")
+    p.add_argument("--record", type=Path, default=Path("missions"), metavar="DIR",
+                   help="record the mission to a new MCAP file in DIR (default ./missions)")
+    p.add_argument("--no-record", action="store_true", help="do not record the mission")
+    p.add_argument("--operator", default="", help="operator name for the mission record")
+    p.add_argument("--site", default="", help="site or world name for the mission record")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -51,13 +56,44 @@ def start_station(args: argparse.Namespace, options, desc):
         link.start()
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
+    recording = None if args.no_record else start_recording(args, link)
     app = StationApp(desc, link, host=args.host, port=args.port, gamepad=not args.no_gamepad)
     try:
         app.start()
     except OSError as exc:
-        link.close()
+        stop_station(link, None, recording)
         raise CommandError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
-    return link, app
+    return link, app, recording
+
+
+def start_recording(args: argparse.Namespace, link):
+    """Record everything under the namespace from the station's own session (on by default)."""
+    from groundstation.recording.live import NamespaceRecorder
+    from groundstation.recording.writer import MissionMetadata, MissionRecorder
+    from robot_agent.description import DEFAULT_DESCRIPTION
+
+    urdf = link.bus.get_latched("robot_description", timeout=2.0)
+    toml_path = Path(args.description) if getattr(args, "description", None) else DEFAULT_DESCRIPTION
+    meta = MissionMetadata("MIRRAX", operator=args.operator, site=args.site, namespace=args.ns,
+                           robot_description=urdf.data if urdf is not None else "",
+                           description_toml=toml_path.read_text())
+    try:
+        recorder = MissionRecorder(args.record, meta, directory=True)
+    except OSError as exc:
+        link.close()
+        raise CommandError(f"cannot record to {args.record}: {exc.strerror}") from None
+    return NamespaceRecorder(link.bus.session, args.ns, recorder)
+
+
+def stop_station(link, app, recording) -> None:
+    """Close in order: the web app, the recording (while the session is open), the link."""
+    if app is not None:
+        app.close()
+    if recording is not None:
+        recording.close()
+        recording.recorder.close()
+    if link is not None:
+        link.close()
 
 
 def wait_for_signal(duration: float | None = None) -> None:
@@ -76,12 +112,11 @@ def run(args: argparse.Namespace) -> int:
     except DescriptionError as exc:
         raise CommandError(str(exc)) from None
     options = zenoh_options(args, agent=False)
-    link, app = start_station(args, options, desc)
+    link, app, recording = start_station(args, options, desc)
     print(f"MIRRAX station: open {app.url} (robot on {', '.join(options.connect or options.listen)}, "
-          f"namespace {args.ns!r})", flush=True)
+          f"namespace {args.ns!r})" + (f"; recording to {recording.recorder.path}" if recording else ""), flush=True)
     try:
         wait_for_signal()
     finally:
-        app.close()
-        link.close()
+        stop_station(link, app, recording)
     return 0
