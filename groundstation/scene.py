@@ -28,13 +28,12 @@ import yourdfpy
 from viser.extras import ViserUrdf
 
 from groundstation.mapper import MapBuilder
-from groundstation.mapping.colour import height_colours, log_colours
+from groundstation.mapping.colour import GAMMA_SCALE_CPS as GAMMA_RANGE_CPS, height_colours, log_colours
 from groundstation.overlays import outline_segments, support_segments, yaw_wxyz
 from robot_agent.description import RobotDescription
 
 log = logging.getLogger("mirrax.station.scene")
 
-GAMMA_RANGE_CPS = (1.0, 1.0e4)  # fixed log colour scale: a colour means the same all day
 NO_VALUE_RGB = (110, 110, 118)  # map voxels that no gamma reading looked at
 SCAN_RGB = {"scan_front": (255, 196, 0), "scan_top": (0, 230, 120)}
 TRAIL_RGB = (80, 170, 255)
