@@ -253,14 +253,17 @@ class MapBuilder:
                 self.stats.queue_len = len(self._scans)
             t0 = time.perf_counter()
             with self.lock:
-                pose = self.poses.sensor_at(SCAN_FRAMES[scan.topic], scan.stamp)
-                latest = self.poses.latest_stamp
-            if pose is None and latest is not None and scan.stamp > latest:
-                if offline and not final:
+                covered = self.poses.covered_until
+            # Place a scan only once odom and joints bracket its stamp, so that it lands the same
+            # live, in an export and in review whatever order and batching the messages came in.
+            if not final and (covered is None or scan.stamp > covered):
+                if offline:
                     return  # its pose comes later in the file
-                if not offline and time.monotonic() - scan.arrived < POSE_WAIT_S:
+                if time.monotonic() - scan.arrived < POSE_WAIT_S:
                     self._wake.wait(0.02)  # the pose at this stamp has not arrived yet
                     continue
+            with self.lock:
+                pose = self.poses.sensor_at(SCAN_FRAMES[scan.topic], scan.stamp)
             with self._live_lock:
                 if self._scans and self._scans[0] is scan:
                     self._scans.popleft()

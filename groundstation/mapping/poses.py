@@ -149,6 +149,14 @@ class PoseBuffer:
         """The newest odometry stamp, or None before any."""
         return self._odom.stamps[-1] if self._odom.stamps else None
 
+    @property
+    def covered_until(self) -> float | None:
+        """The newest stamp at which both the pose and the joints can be interpolated (not
+        clamped): a scan up to here is placed the same whatever arrives later."""
+        if not self._odom.stamps or not self._joints.stamps:
+            return None
+        return min(self._odom.stamps[-1], self._joints.stamps[-1])
+
     def __len__(self) -> int:
         """Odometry samples held."""
         return len(self._odom)
