@@ -9,3 +9,5 @@ int8 PORT_TRANSIT_ON=1
 int8 port_transit
 # True releases a latched e-stop.
 bool reset
+# True ends a go-to-goal and a scan sweep at once (the base stops where it is).
+bool cancel

@@ -27,6 +27,9 @@ string last_command
 string last_outcome
 # Increments on every command outcome, so that a client can match its command to its outcome.
 uint32 outcome_seq
+# How many times in a row the same command has had this same outcome (0: once). Repeats of a
+# refusal are counted here, not each published at once.
+uint32 outcome_repeats
 
 # Every actuator, in joint_states order.
 mirrax_msgs/ServoStatus[] servos

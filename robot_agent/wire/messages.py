@@ -511,6 +511,7 @@ def robot_status(
     last_command: str = "",
     last_outcome: str = "",
     outcome_seq: int = 0,
+    outcome_repeats: int = 0,
     servos: Iterable[Any] = (),
     loop_hz: float = 0.0,
     loop_jitter_ms: float = 0.0,
@@ -532,6 +533,7 @@ def robot_status(
         last_command=str(last_command),
         last_outcome=str(last_outcome),
         outcome_seq=int(outcome_seq),
+        outcome_repeats=min(int(outcome_repeats), 2**32 - 1),
         servos=list(servos),
         loop_hz=float(loop_hz),
         loop_jitter_ms=float(loop_jitter_ms),
@@ -547,11 +549,13 @@ def scan_command(pan_from_rad: float, pan_to_rad: float, rate_rad_s: float) -> A
 POSE_SOURCES = ("", "ground_truth", "odometry")
 
 
-def mode_command(pose_source: str = "", port_transit: int = -1, reset: bool = False) -> Any:
+def mode_command(pose_source: str = "", port_transit: int = -1, reset: bool = False, cancel: bool = False) -> Any:
     """mirrax_msgs/ModeCommand: pose_source "" (unchanged), "ground_truth" or "odometry";
-    port_transit -1 unchanged, 0 off, 1 on; reset releases a latched e-stop."""
+    port_transit -1 unchanged, 0 off, 1 on; reset releases a latched e-stop; cancel ends a
+    go-to-goal or a scan sweep."""
     if pose_source not in POSE_SOURCES:
         raise WireError(f"{MODE_COMMAND}: pose_source {pose_source!r} is not one of {POSE_SOURCES}")
     if port_transit not in (-1, 0, 1):
         raise WireError(f"{MODE_COMMAND}: port_transit {port_transit} is not -1, 0 or 1")
-    return msg_class(MODE_COMMAND)(pose_source=pose_source, port_transit=int(port_transit), reset=bool(reset))
+    return msg_class(MODE_COMMAND)(pose_source=pose_source, port_transit=int(port_transit), reset=bool(reset),
+                                   cancel=bool(cancel))

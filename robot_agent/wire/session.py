@@ -40,6 +40,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -234,15 +235,13 @@ def _check_encoding(encoding: Any, t: Topic) -> None:
         raise WireError(f"{t.msgtype}: payload on '{t.name}' declared as {schema}")
 
 
-class Subscription:
-    """A live subscription; :meth:`undeclare` stops it (also done by :meth:`Bus.close`)."""
+class _Subscribed:
+    """A Zenoh subscriber held for one topic; :meth:`undeclare` stops it (also done by
+    :meth:`Bus.close`)."""
 
-    def __init__(self, topic: Topic, on_error: ErrorCallback) -> None:
+    def __init__(self, topic: Topic) -> None:
         self.topic = topic
-        self.on_error = on_error
         self._subscriber: Any = None
-        self.received = 0
-        self.errors = 0
 
     def undeclare(self) -> None:
         if self._subscriber is not None:
@@ -251,6 +250,62 @@ class Subscription:
             except zenoh.ZError:
                 pass  # session already closed
             self._subscriber = None
+
+
+class Subscription(_Subscribed):
+    """A live subscription delivering to a callback."""
+
+    def __init__(self, topic: Topic, on_error: ErrorCallback) -> None:
+        super().__init__(topic)
+        self.on_error = on_error
+        self.received = 0
+        self.errors = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """One payload taken from a :class:`Mailbox`: the message, or why it could not be decoded."""
+
+    msg: Any
+    error: Exception | None = None
+
+
+class Mailbox(_Subscribed):
+    """The newest ``capacity`` payloads of one topic, held by Zenoh itself (a ring that drops the
+    oldest), decoded only when taken. A flood costs the receiving process no Python work per
+    message: only what :meth:`take` is asked for is ever decoded."""
+
+    def __init__(self, bus: Bus, topic: Topic, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"mailbox capacity must be at least 1, got {capacity}")
+        super().__init__(topic)
+        self.capacity = capacity
+        self._subscriber = bus.session.declare_subscriber(bus.key(topic.name), zenoh.handlers.RingChannel(capacity))
+
+    def take(self, limit: int) -> list[Received]:
+        """Up to ``limit`` payloads, oldest first."""
+        out: list[Received] = []
+        sub = self._subscriber
+        while sub is not None and len(out) < limit:
+            sample = sub.try_recv()
+            if sample is None:
+                break
+            try:
+                out.append(Received(decode_sample(self.topic, sample.payload.to_bytes(), sample.encoding)))
+            except WireError as exc:
+                out.append(Received(None, exc))
+        return out
+
+
+def decode_sample(t: Topic, payload: bytes, encoding: Any) -> Any:
+    """The message in ``payload`` on topic ``t``; :class:`WireError` (one line) if it is not one."""
+    try:
+        _check_encoding(encoding, t)
+        return decode(payload, t.msgtype)
+    except WireError:
+        raise
+    except Exception as exc:
+        raise WireError(f"{t.msgtype}: {exc}") from None
 
 
 class Latched:
@@ -315,7 +370,7 @@ class Bus:
         self.on_error = on_error or _log_error
         self._owns_session = owns_session
         self._publishers: dict[str, Any] = {}
-        self._subscriptions: list[Subscription] = []
+        self._subscriptions: list[_Subscribed] = []
         self._latched: dict[str, Latched] = {}
         self._lock = threading.Lock()
         self._closed = False
@@ -413,11 +468,9 @@ class Bus:
         sub = Subscription(t, on_error or self.on_error)
 
         def handle(sample: Any) -> None:
-            raw = b""
             try:
                 raw = sample.payload.to_bytes()
-                _check_encoding(sample.encoding, t)
-                msg = decode(raw, t.msgtype)
+                msg = decode_sample(t, raw, sample.encoding)
             except Exception as exc:
                 self._report(topic, exc if isinstance(exc, WireError) else WireError(f"{t.msgtype}: {exc}"), sub)
                 return
@@ -431,6 +484,34 @@ class Bus:
         with self._lock:
             self._subscriptions.append(sub)
         return sub
+
+    def subscribe_raw(self, topic: str, callback: Callable[[bytes, Any], None]) -> Subscription:
+        """Call ``callback(payload, encoding)`` for each sample on ``topic`` in Zenoh's thread,
+        undecoded (see :func:`decode_sample`): for a receiver that must act at once on every
+        arrival but wants the decoding off Zenoh's thread, or cheaper than a full decode."""
+        self._check_open()
+        t = lookup_topic(topic)
+        sub = Subscription(t, self.on_error)
+
+        def handle(sample: Any) -> None:
+            sub.received += 1
+            try:
+                callback(sample.payload.to_bytes(), sample.encoding)
+            except Exception as exc:
+                self._report(topic, exc, sub)
+
+        sub._subscriber = self.session.declare_subscriber(self.key(topic), handle)
+        with self._lock:
+            self._subscriptions.append(sub)
+        return sub
+
+    def mailbox(self, topic: str, capacity: int) -> Mailbox:
+        """A :class:`Mailbox` holding the newest ``capacity`` payloads of ``topic``."""
+        self._check_open()
+        box = Mailbox(self, lookup_topic(topic), capacity)
+        with self._lock:
+            self._subscriptions.append(box)
+        return box
 
     def declare_latched(self, topic: str, msg: Any) -> Latched:
         """Answer every ``get`` on ``topic`` with the latest value (first ``msg``); publishing on
