@@ -116,6 +116,9 @@ class Limits(_Model):
     tilt_deg: Range
     pan_tilt_rate_deg: Positive
     straight_line_guard_deg: NonNegative
+    # A twist beyond this multiple of the top speed (and of the matching turn rate) is refused
+    # outright as nonsense; below it the controller scales the command to the actuator limits.
+    command_margin: Annotated[float, Field(ge=1.0)]
 
     @property
     def legs(self) -> tuple[Range, Range]:
@@ -138,6 +141,7 @@ class Control(_Model):
     reconfig_tolerance: Positive
     trajectory_speed: Positive
     trajectory_margin: Positive
+    goal_reach_m: Positive  # a go-to-goal farther than this from the robot is refused
 
 
 class ServoJoint(_Model):

@@ -64,6 +64,8 @@ class SupervisorConfig:
     leg_limits: tuple[tuple[float, float], tuple[float, float]]
     arm_limits: tuple[tuple[float, float], tuple[float, float], tuple[float, float]]  # lift, pan, tilt
     straight_line_guard: float
+    max_speed: float  # m/s: a linear twist component beyond this is refused
+    max_turn_rate: float  # rad/s: a yaw rate beyond this is refused
 
     @classmethod
     def from_description(cls, desc: RobotDescription) -> SupervisorConfig:
@@ -77,6 +79,9 @@ class SupervisorConfig:
             leg_limits=((lim.leg_1.lo, lim.leg_1.hi), (lim.leg_2.lo, lim.leg_2.hi)),
             arm_limits=tuple((rad(r.lo), rad(r.hi)) for r in (lim.arm_lift_deg, lim.pan_deg, lim.tilt_deg)),  # type: ignore[arg-type]
             straight_line_guard=rad(lim.straight_line_guard_deg),
+            # The turn rate at which the leg joints (l1 from the centre) move at the top speed.
+            max_speed=lim.command_margin * lim.max_speed,
+            max_turn_rate=lim.command_margin * lim.max_speed / desc.geometry.l1,
         )
 
 
@@ -198,7 +203,7 @@ class Supervisor:
         """cmd_vel: a body-frame twist (m/s, m/s, rad/s); feeds the watchdog."""
         name = "cmd_vel"
         _require_time(now)
-        bad = _non_finite(("v_x", "v_y", "omega"), (vx, vy, wz))
+        bad = _non_finite(("v_x", "v_y", "omega"), (vx, vy, wz)) or self._beyond_limits(vx, vy, wz)
         if bad:
             return self._decide(_refused(name, f"twist {bad}"))
         twist = (float(vx), float(vy), float(wz))
@@ -377,6 +382,17 @@ class Supervisor:
         )
 
     # --- helpers -------------------------------------------------------------------------
+
+    def _beyond_limits(self, vx: float, vy: float, wz: float) -> str | None:
+        """Why a (finite) twist is too large to be a real request, or None. Comparisons only: no
+        arithmetic on a value that might overflow."""
+        cfg = self._cfg
+        for label, value, limit, unit in (
+            ("v_x", vx, cfg.max_speed, "m/s"), ("v_y", vy, cfg.max_speed, "m/s"), ("omega", wz, cfg.max_turn_rate, "rad/s"),
+        ):
+            if not -limit <= value <= limit:
+                return f"{label} {value:.3g} {unit} is beyond the robot's {limit:.2f} {unit} command limit"
+        return None
 
     def _reconfig_in_progress(self) -> str | None:
         """Why driving must wait, or None."""
