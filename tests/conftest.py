@@ -1,4 +1,4 @@
-"""Shared fixtures: the robot description and its kinematic parameters."""
+"""Shared fixtures: the robot description, its kinematic parameters and the default world."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import pytest
 
 from robot_agent.description import RobotDescription, load_description
 from robot_agent.model.kinematics import KinematicParams
+from robot_agent.sim.world import World, load_world
 
 
 @pytest.fixture(scope="session")
@@ -16,3 +17,8 @@ def desc() -> RobotDescription:
 @pytest.fixture(scope="session")
 def kp(desc: RobotDescription) -> KinematicParams:
     return KinematicParams.from_description(desc)
+
+
+@pytest.fixture(scope="session")
+def world(desc: RobotDescription) -> World:
+    return load_world(None, desc)

@@ -20,11 +20,6 @@ from robot_agent.wire import messages as m
 DEG = math.pi / 180
 
 
-@pytest.fixture(scope="module")
-def world(desc):
-    return load_world(None, desc)
-
-
 @pytest.fixture
 def agent(desc, world):
     clock = SimClock()

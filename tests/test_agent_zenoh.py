@@ -57,11 +57,6 @@ class Recorder:
         raise AssertionError(f"no {topic} message matched within {timeout} s; last: {self.last(topic)}")
 
 
-@pytest.fixture(scope="module")
-def world(desc):
-    return load_world(None, desc)
-
-
 @pytest.fixture
 def running(desc, world):
     port = free_tcp_port()

@@ -26,11 +26,6 @@ from robot_agent.sim.world_builder import LAYOUT
 CELL = DEFAULT_WORLD.parent
 
 
-@pytest.fixture(scope="module")
-def world(desc):
-    return load_world(desc=desc)
-
-
 def rect(x0: float, x1: float, y0: float, y1: float) -> shapely.Polygon:
     return shapely.box(x0, y0, x1, y1)
 

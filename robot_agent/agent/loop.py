@@ -4,20 +4,27 @@ One tick (100 Hz by default, ``control.rate_hz``):
 
 1. read every servo; on the simulated robot, move the body with what was read;
 2. update wheel odometry; pick the pose source the operator selected;
-3. apply the commands that arrived since the last tick (each gets an outcome on ``status``);
+3. apply the commands that arrived since the last tick, at most ``COMMANDS_PER_TICK`` of them
+   (each gets an outcome on ``status``);
 4. supervisor tick (static-only reconfiguration, watchdog, e-stop), then the feedback law and
    actuator-limit scaling (robot_agent.control);
 5. write the servo goals;
 6. sample the sensors and publish whatever is due (rates from the wire key table).
 
-Commands arrive in Zenoh's threads and are queued; only the loop thread touches the state.
+Commands arrive in Zenoh's threads and wait in bounded mailboxes (robot_agent.agent.inbox); only
+the loop thread touches the state. The exception is the software e-stop: it latches in the
+arriving thread, which writes zero wheel goals itself, so a stop never waits for the loop. If a
+tick raises, the e-stop latches with the fault and telemetry goes on.
+
+The software e-stop is a fast, latched, always-obeyed command; it is not the safety function.
+The robot's safety function is the hardware stop (a power cut behind a physical button), and the
+servos' own Bus Watchdog stops the wheels if the agent goes silent.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -26,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from robot_agent.agent.clock import Clock, SimClock
+from robot_agent.agent.inbox import Arrival, EstopLatch, LocalMailbox, TokenBucket, clip
 from robot_agent.agent.odometry import WheelOdometry
 from robot_agent.agent.simulated import LEGS, WHEELS, SimulatedMirrax
 from robot_agent.control.feedback import FeedbackController
@@ -42,12 +50,22 @@ from robot_agent.model.urdf import build_urdf
 from robot_agent.servos.bus import GoalError, ServoBus, ServoState
 from robot_agent.wire import messages as m
 from robot_agent.wire.keys import TOPICS
-from robot_agent.wire.session import Bus
+from robot_agent.wire.session import Bus, Mailbox, Received, decode_sample
 
 log = logging.getLogger("mirrax.agent")
 
 POSE_SOURCES = ("ground_truth", "odometry")
-COMMAND_TOPICS = ("cmd_vel", "cmd_legs", "cmd_arm", "estop", "cmd_scan", "cmd_mode", "cmd_goal")
+# Commands in the order a tick applies them. estop and cmd_mode (which can release a stop) are
+# received by callback, to stamp each with the e-stop generation it arrived in; the rest wait in
+# Zenoh's own rings. cmd_vel keeps only the newest twist: older ones are dropped, not refused.
+COMMAND_TOPICS = ("estop", "cmd_mode", "cmd_vel", "cmd_legs", "cmd_arm", "cmd_scan", "cmd_goal")
+CALLBACK_TOPICS = ("estop", "cmd_mode")
+MAILBOX_CAPACITY = {"cmd_vel": 1}
+DEFAULT_MAILBOX_CAPACITY = 8
+COMMANDS_PER_TICK = 8
+# Statuses published at once (on a refusal or a fault), at most this many a second; the rest
+# wait for the periodic status, and identical refusals are counted (outcome_repeats).
+IMMEDIATE_STATUS_PER_S = 20.0
 JOINT_NAMES = (*WHEELS, *LEGS, "arm_lift", "pan", "tilt")
 # A leg setpoint may lead the measured angle by this much (rad): no wind-up against a stall.
 LEG_SETPOINT_LEAD = 0.1
@@ -122,13 +140,21 @@ class Agent:
         self.pan_tilt_goal = (0.0, 0.0)
         self.tracker: GoalTracker | None = None
         self.sweep: PanSweep | None = None
-        self.commands: queue.SimpleQueue[tuple[str, Any, Exception | None]] = queue.SimpleQueue()
+        self.latch = EstopLatch()
+        self._seen_generation = 0  # the latch generation the supervisor has acted on
+        # Serialises servo goal writes between the loop and an e-stop arriving in Zenoh's thread.
+        self._actuation = threading.Lock()
+        self._local = {t: LocalMailbox(MAILBOX_CAPACITY.get(t, DEFAULT_MAILBOX_CAPACITY)) for t in COMMAND_TOPICS}
+        self._remote: dict[str, Mailbox] = {}
         self.outcome = Outcome("", "")
         self.outcome_seq = 0
+        self.outcome_repeats = 0
+        self._failing: str | None = None  # the tick's exception while it keeps raising
         self.faults: list[tuple[float, str]] = []  # (time, text) of recent fault events
         self._collision: list[str] = []
         self._clamped: tuple[str, ...] = ()
         self._status_now = False
+        self._status_urgent = False
         self._last_tick: float | None = None
         self._tick_times: deque[float] = deque(maxlen=int(self.rate_hz) + 1)
         self._lateness: deque[float] = deque(maxlen=1000)
@@ -146,6 +172,7 @@ class Agent:
             "gamma": sensors.gamma.rate_hz,
         }
         self._due = {name: _Due(hz, now) for name, hz in rates.items()}
+        self._replies = TokenBucket(IMMEDIATE_STATUS_PER_S, now)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._subscriptions: list[Any] = []
@@ -160,17 +187,51 @@ class Agent:
             return
         self.wire.declare_latched("robot_description", m.string_msg(self.urdf))
         for topic in COMMAND_TOPICS:
-            self._subscriptions.append(
-                self.wire.subscribe(
-                    topic,
-                    lambda msg, _raw, topic=topic: self.commands.put((topic, msg, None)),
-                    on_error=lambda name, exc, topic=topic: self.commands.put((topic, None, exc)),
-                )
-            )
+            if topic in CALLBACK_TOPICS:
+                sub = self.wire.subscribe_raw(topic, lambda raw, enc, topic=topic: self._arrived(topic, raw, enc))
+            else:
+                sub = self.wire.mailbox(topic, MAILBOX_CAPACITY.get(topic, DEFAULT_MAILBOX_CAPACITY))
+                self._remote[topic] = sub
+            self._subscriptions.append(sub)
 
     def submit(self, topic: str, msg: Any) -> None:
-        """Queue a command as if it had arrived over Zenoh (for in-process callers and tests)."""
-        self.commands.put((topic, msg, None))
+        """Deliver a command as if it had arrived over Zenoh (for in-process callers and tests)."""
+        if topic == "estop":
+            self._on_estop(msg, None)
+        else:
+            self._local[topic].put(Arrival(msg, None, self.latch.generation))
+
+    def _arrived(self, topic: str, raw: bytes, encoding: Any) -> None:
+        """A callback topic's payload, in Zenoh's thread: kept cheap (a flood runs through here)."""
+        t = TOPICS[topic]
+        try:
+            msg, error = decode_sample(t, raw, encoding), None
+        except Exception as exc:  # noqa: BLE001 - reported as the command's outcome
+            msg, error = None, exc
+        if topic == "estop":
+            self._on_estop(msg, error)
+        else:
+            self._local[topic].put(Arrival(msg, error, self.latch.generation))
+
+    def _on_estop(self, msg: Any, error: Exception | None) -> None:
+        """An estop payload, in the arriving thread: true or unreadable latches the stop now;
+        false is a release request, which the loop decides."""
+        if error is None and not msg.data:
+            self._local["estop"].put(Arrival(msg, None, self.latch.generation))
+            return
+        reason = "estop" if error is None else f"unreadable estop payload ({clip(str(error), 120)}) taken as a stop"
+        if self.latch.latch(reason):
+            self._stop_now()
+
+    def _stop_now(self) -> None:
+        """Zero the wheels and hold the legs and the pan unit where they were last read, from
+        whatever thread latched the stop; the loop's next write keeps them there."""
+        hold = {name: s.position for name, s in self.states.items() if name not in WHEELS and math.isfinite(s.position)}
+        with self._actuation:
+            try:
+                self.servos.write_goals({**{w: 0.0 for w in WHEELS}, **{k: hold[k] for k in hold if k in self.servos.specs}})
+            except Exception:  # noqa: BLE001 - the loop writes the stop again on its next tick
+                log.exception("e-stop: immediate servo write failed")
 
     # -- running ----------------------------------------------------------------------------------
 
@@ -198,12 +259,7 @@ class Agent:
         while not self._stop.is_set():
             now = self.clock.now()
             self._lateness.append(max(0.0, now - next_t))
-            try:
-                self.tick(now)
-            except Exception:  # noqa: BLE001 - the robot must not run on with a dead loop
-                log.exception("control tick failed; stopping every actuator")
-                self._safe_stop()
-                self._note_fault("agent: control tick failed (see the agent log); actuators stopped")
+            self.tick(now)
             next_t += self.period
             if next_t < self.clock.now() - self.period:
                 next_t = self.clock.now()  # fell behind by more than a period: do not burst
@@ -239,11 +295,37 @@ class Agent:
     # -- the tick -----------------------------------------------------------------------------------
 
     def tick(self, now: float) -> None:
+        """One tick. It does not raise: if the control part fails, the e-stop latches with the
+        fault in status, and the telemetry part runs all the same."""
         dt = self.period if self._last_tick is None else max(now - self._last_tick, 0.0)
         self._last_tick = now
         self._tick_times.append(now)
         self.ticks += 1
+        try:
+            mode = self._control(now, dt)
+            self._failing = None
+        except Exception as exc:  # noqa: BLE001 - the robot must not run on with a dead loop
+            mode = self._control_failed(exc)
+        try:
+            self._publish(now, mode)
+        except Exception:  # noqa: BLE001 - telemetry trouble must not stop control
+            log.exception("telemetry failed this tick")
 
+    def _control_failed(self, exc: Exception) -> Mode:
+        text = f"agent fault: control tick raised {type(exc).__name__}: {clip(str(exc), 200)}; e-stop latched, reset to release"
+        if text != self._failing:  # log a fault once while it repeats, not at 100 Hz
+            log.exception("control tick failed; e-stop latched")
+            self._note_fault(text)
+            self._failing = text
+        if self.latch.latch(text):
+            self._stop_now()
+        self.supervisor.estop()
+        self.tracker = None
+        self.sweep = None
+        return Mode.ESTOP
+
+    def _control(self, now: float, dt: float) -> Mode:
+        """Servos in, commands, supervisor and controller, servos out; returns the mode."""
         if self.ticks == 1:
             # Torque on once the loop is about to command: goals start at zero rate and the
             # legs' present angles (leg_setpoint), so nothing jumps.
@@ -269,13 +351,19 @@ class Agent:
             self.odometry.update(dt, wheel_rates, legs, leg_rates)
         self.x = self.sim.ground_truth if self.pose_source == "ground_truth" and self.sim else self.odometry.x.copy()
 
-        # 3. commands
-        while True:
-            try:
-                topic, msg, error = self.commands.get_nowait()
-            except queue.Empty:
-                break
-            self._handle(now, topic, msg, error)
+        # 3. commands: a stop latched in another thread first, then a bounded number of the rest
+        self._sync_estop()
+        budget = COMMANDS_PER_TICK
+        for topic in COMMAND_TOPICS:
+            for source in (self._local[topic], self._remote.get(topic)):
+                if source is None or budget <= 0:
+                    continue
+                for item in source.take(budget):
+                    budget -= 1
+                    # Zenoh's rings carry no release commands: their e-stop generation is moot.
+                    generation = item.generation if isinstance(item, Arrival) else self.latch.generation
+                    self._handle(now, topic, item, generation)
+                    self._sync_estop()
 
         # 4. supervisor and control
         x_d = xdot_d = None
@@ -327,40 +415,73 @@ class Agent:
         goals = {w: float(u[i]) for i, w in enumerate(WHEELS)}
         goals.update({"leg_1": float(self.leg_setpoint[0]), "leg_2": float(self.leg_setpoint[1])})
         goals.update({"pan": self.pan_tilt_goal[0], "tilt": self.pan_tilt_goal[1]})
-        try:
-            result = self.servos.write_goals(goals)
+        with self._actuation:
+            if self.latch.latched:  # latched in another thread during this tick: it holds
+                goals.update({w: 0.0 for w in WHEELS})
+                goals.update({"leg_1": float(legs[0]), "leg_2": float(legs[1])})
+            try:
+                result = self.servos.write_goals(goals)
+            except GoalError as exc:
+                result = None
+                self._safe_stop()
+                self._note_fault(f"servo goals refused: {exc}")
+        if result is not None:
             clamped = tuple(c.joint for c in result.clamped)
             if clamped != self._clamped:  # report a clamp when it starts, not at 100 Hz
                 self._clamped = clamped
                 if clamped:
                     self._note_fault("servo goals clamped: " + "; ".join(result.reports))
-        except GoalError as exc:
-            self._safe_stop()
-            self._note_fault(f"servo goals refused: {exc}")
-
-        # 6. sensors and telemetry
-        self._publish(now, out.mode)
+        return out.mode
 
     # -- commands ---------------------------------------------------------------------------------
 
-    def _handle(self, now: float, topic: str, msg: Any, error: Exception | None) -> None:
-        if error is not None:
-            self._set_outcome(topic, f"refused: malformed payload: {error}")
+    def _sync_estop(self) -> None:
+        """Act on stops latched in other threads since the loop last looked."""
+        generation = self.latch.generation
+        if generation == self._seen_generation:
+            return
+        self._seen_generation = generation
+        if not self.latch.latched:
+            return
+        if not self.supervisor.estop_latched:
+            self._status_urgent = True  # the operator sees the stop now, whatever else is queued
+        self.supervisor.estop()
+        self.tracker = None
+        self.sweep = None
+        reason = self.latch.reason
+        if reason != "estop" and not reason.startswith("agent fault"):
+            self._note_fault(f"e-stop latched: {reason}")
+        self._set_outcome("estop", "accepted")
+
+    def _release(self, generation: int) -> str:
+        """A release of the e-stop that arrived at ``generation``."""
+        if self.latch.latched and not self.latch.release(generation):
+            return "refused: an e-stop arrived after this release; send the release again"
+        self._seen_generation = self.latch.generation
+        return self.supervisor.reset().reason
+
+    def _handle(self, now: float, topic: str, item: Received, generation: int) -> None:
+        if item.error is not None:
+            self._set_outcome(topic, f"refused: malformed payload: {item.error}")
             return
         try:
-            text = self._apply(now, topic, msg)
+            text = self._apply(now, topic, item.msg, generation)
         except Exception as exc:  # noqa: BLE001 - a bad command must never stop the loop
             log.exception("%s: command failed", topic)
             text = f"refused: {topic} could not be applied: {exc}"
         self._set_outcome(topic, text)
 
-    def _apply(self, now: float, topic: str, msg: Any) -> str:
+    def _apply(self, now: float, topic: str, msg: Any, generation: int) -> str:
         sup = self.supervisor
         if topic == "cmd_vel":
             vx, vy, wz = m.twist_to_tuple(msg)
-            if self.tracker is not None and (vx, vy, wz) != (0.0, 0.0, 0.0):
-                self.tracker = None  # the operator takes over from go-to-goal
-            return sup.command_twist(now, vx, vy, wz).reason
+            decision = sup.command_twist(now, vx, vy, wz)
+            if self.tracker is not None:
+                # any twist, zero included, is the operator taking over from go-to-goal
+                self._cancel_goal(now)
+                if not decision.accepted:
+                    return f"{decision.reason} (goal cancelled)"
+            return decision.reason
         if topic == "cmd_legs":
             given = m.joint_positions(msg)
             unknown = sorted(set(given) - set(LEGS))
@@ -380,18 +501,28 @@ class Agent:
             if "arm_lift" in given and self.sim is None:
                 return "refused: the arm lift actuator is not connected on this robot"
             return sup.command_arm(now, **given).reason
-        if topic == "estop":
-            return (sup.estop() if msg.data else sup.reset()).reason
+        if topic == "estop":  # only releases come here: stops latch on arrival
+            return self._release(generation)
         if topic == "cmd_mode":
-            return self._apply_mode(msg)
+            return self._apply_mode(now, msg, generation)
         if topic == "cmd_scan":
             return self._start_sweep(now, msg)
         if topic == "cmd_goal":
             return self._start_goal(now, msg)
         return f"refused: unknown command topic {topic}"
 
-    def _apply_mode(self, msg: Any) -> str:
+    def _cancel_goal(self, now: float) -> None:
+        """End a go-to-goal and a sweep; the base stops (twist zero)."""
+        self.tracker = None
+        self.sweep = None
+        self.supervisor.command_twist(now, 0.0, 0.0, 0.0)
+
+    def _apply_mode(self, now: float, msg: Any, generation: int) -> str:
         notes = []
+        if msg.cancel:
+            had = self.tracker is not None or self.sweep is not None
+            self._cancel_goal(now)
+            notes.append("goal cancelled" if had else "nothing to cancel")
         if msg.pose_source:
             if msg.pose_source not in POSE_SOURCES:
                 return f"refused: pose source {msg.pose_source!r} is not one of {', '.join(POSE_SOURCES)}"
@@ -406,9 +537,9 @@ class Agent:
             self.supervisor.set_port_transit(bool(msg.port_transit))
             notes.append(f"port transit {'on' if msg.port_transit else 'off'}")
         if msg.reset:
-            d = self.supervisor.reset()
-            if not d.accepted:
-                return d.reason
+            text = self._release(generation)
+            if text != "accepted":
+                return text
             notes.append("e-stop released")
         return "accepted" if notes else "refused: cmd_mode changes nothing"
 
@@ -432,6 +563,9 @@ class Agent:
         gx, gy, theta = m.pose_stamped_to_xy_yaw(msg)
         if not all(math.isfinite(v) for v in (gx, gy, theta)):
             return "refused: goal pose is not finite"
+        reach = self.desc.control.goal_reach_m
+        if not (abs(gx - self.x[0]) <= reach and abs(gy - self.x[1]) <= reach and math.hypot(gx - self.x[0], gy - self.x[1]) <= reach):
+            return f"refused: goal ({gx:.4g}, {gy:.4g}) m is farther than the {reach:g} m a goal may be from the robot"
         if self.supervisor.mode in (Mode.ESTOP, Mode.RECONFIGURING):
             return f"refused: cannot drive while {self.supervisor.mode.value}"
         try:
@@ -444,13 +578,21 @@ class Agent:
         return (float(self.leg_setpoint[0]), float(self.leg_setpoint[1]))
 
     def _set_outcome(self, command: str, text: str) -> None:
-        self.outcome = Outcome(command, text)
+        outcome = Outcome(command, clip(text))
+        repeat = outcome == self.outcome
+        self.outcome = outcome
         self.outcome_seq += 1
-        if self.outcome.refused:
-            log.info("%s %s", command, text)
-            # At once, before a later command in this tick overwrites the outcome (SPEC 7).
-            if self.wire is not None:
-                self.wire.publish("status", self.status_message(self.clock.now(), self.supervisor.mode))
+        self.outcome_repeats = self.outcome_repeats + 1 if repeat else 0
+        if not outcome.refused or repeat:
+            return  # a repeat is counted in outcome_repeats, not sent again
+        # At once, before a later command in this tick overwrites the outcome (SPEC 7), unless
+        # refusals come faster than IMMEDIATE_STATUS_PER_S: then the next status carries it.
+        now = self.clock.now()
+        if self.wire is not None and self._replies.take(now):
+            log.info("%s %s", command, outcome.text)
+            self.wire.publish("status", self.status_message(now, self.supervisor.mode))
+        else:
+            self._status_now = True
 
     def _note_fault(self, text: str) -> None:
         log.warning(text)
@@ -466,10 +608,10 @@ class Agent:
 
     def _publish(self, now: float, mode: Mode) -> None:
         due = {name: d(now) for name, d in self._due.items()}
-        status_due = due["status"] or self._status_now
+        status_due = due["status"] or self._status_urgent or (self._status_now and self._replies.take(now))
         if self.wire is None:
             if status_due:
-                self._status_now = False
+                self._status_now = self._status_urgent = False
             return
         j = self.joints
         if due["odom"]:
@@ -482,7 +624,7 @@ class Agent:
             if due["gamma"]:
                 self._publish_gamma(now, j)
         if status_due:
-            self._status_now = False
+            self._status_now = self._status_urgent = False
             self.wire.publish("status", self.status_message(now, mode))
 
     def _publish_state(self, now: float, j: frames.JointPositions) -> None:
@@ -556,7 +698,8 @@ class Agent:
             now, mode.value, estop=self.supervisor.estop_latched, port_transit=self.supervisor.port_transit,
             pose_source=self.pose_source, faults=faults, battery_v=float(np.mean(volts)) if volts else 0.0,
             gsi=gsi, support_margin_m=margin, footprint_width_m=width, last_command=self.outcome.command,
-            last_outcome=self.outcome.text, outcome_seq=self.outcome_seq, servos=servos, loop_hz=hz,
+            last_outcome=self.outcome.text, outcome_seq=self.outcome_seq, outcome_repeats=self.outcome_repeats,
+            servos=servos, loop_hz=hz,
             loop_jitter_ms=jitter,
         )
 
