@@ -101,7 +101,8 @@ def test_present_states_come_back_converted(bus: DynamixelBus, emu: BusEmulator)
     emu.set_shaft(5, 3000)
     assert bus.set_torque(True, ["wheel_1"]).done == ("wheel_1",)
     bus.write_goals({"wheel_1": 3.0})
-    assert until(lambda: emu.get(1, "present_velocity") == 42)
+    # wait through the driver, whose reads keep the bus watchdog fed
+    assert until(lambda: bus.read_all()["wheel_1"].velocity == pytest.approx(42 * UNIT * 3))
     s = bus.read_all()
     w = s["wheel_1"]
     assert w.fresh and w.fault == ServoFault.OK and w.torque
@@ -118,7 +119,7 @@ def test_legs_move_at_their_rate_limit(bus: DynamixelBus, emu: BusEmulator, desc
     assert bus.set_torque(True, ["leg_1"]).done == ("leg_1",)
     bus.write_goals({"leg_1": 2.0})
     t0 = time.monotonic()
-    time.sleep(0.3)
+    time.sleep(0.6 * desc.control.watchdog_s)  # a silence shorter than the servos' bus watchdog
     s = bus.read_all()["leg_1"]
     dt = s.stamp - t0
     # the Velocity Limit the driver set (188 units) is the joint's 1.5 rad/s, and a bit
@@ -284,6 +285,7 @@ def test_lost_bus_safe_state_and_reconnect(desc, emu: BusEmulator, bus: Dynamixe
         emu.set_silent(i, False)
     assert until(lambda: bus.read_all()["wheel_1"].fresh, timeout=1.0)
     assert bus.health().status == BusStatus.OK and bus.health().counters["reconnects"] == 1
+    assert [emu.get(i, "bus_watchdog") for i in range(1, 9)] == [15] * 8
     # now the port itself disappears
     emu.stop()
     assert not link.exists()
@@ -303,6 +305,7 @@ def test_lost_bus_safe_state_and_reconnect(desc, emu: BusEmulator, bus: Dynamixe
         h = bus.health()
         assert h.status == BusStatus.OK and h.counters["reconnects"] == 2 and h.counters["losses"] == 2
         assert emu2.get(5, "operating_mode") == 4 and emu2.get(1, "velocity_limit") == 177
+        assert [emu2.get(i, "bus_watchdog") for i in range(1, 9)] == [15] * 8  # re-armed on reconnect
         assert emu2.get(1, "goal_velocity") == 0  # wheels zeroed on reconnect
         assert not bus.read_all()["wheel_1"].torque  # a fresh servo: torque as it reports it (off)
         bus.write_goals({"wheel_1": 3.0})
@@ -339,3 +342,96 @@ def test_values_needing_byte_stuffing_are_never_sent_raw(bus: DynamixelBus, emu:
     assert r.done == () and "byte stuffing" in r.refused["leg_1"]
     assert emu.get(5, "torque_enable") == 0
     assert bus.read_all()["leg_1"].position == pytest.approx(-131073 * TICK / 3)
+
+
+# -- the servos' own Bus Watchdog --------------------------------------------------------------
+
+EXPIRED = -1  # what Bus Watchdog reads once it has expired
+
+
+def armed_units(desc) -> int:  # noqa: ANN001
+    return round(desc.control.watchdog_s / 0.020)  # the XM430's 20 ms unit
+
+
+def drive(bus: DynamixelBus, goals: dict[str, float], emu: BusEmulator) -> None:
+    """Cycle (read all, write goals) until wheel_1 runs at its goal, as a control loop would."""
+    assert until(lambda: bus.read_all() is not None and bus.write_goals(goals).sent == goals
+                 and emu.get(1, "present_velocity") == 42)
+
+
+def test_watchdog_armed_at_connect_and_after_reboot(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    assert armed_units(desc) == 15
+    assert [emu.get(j.id, "bus_watchdog") for j in desc.servos.joints] == [15] * 8
+    assert bus.reboot(["wheel_2", "pan"]).done == ("wheel_2", "pan")
+    assert emu.get(2, "bus_watchdog") == 15 and emu.get(7, "bus_watchdog") == 15  # a reboot left it at 0
+    assert bus.health().counters["watchdog_trips"] == 0 and bus.take_events() == []
+
+
+def test_expired_watchdog_left_by_a_dead_controller_is_cleared_at_connect(desc, emu: BusEmulator, link: Path) -> None:  # noqa: ANN001
+    # a controller drives, then dies: nothing more on the bus, and the servos stop by themselves
+    with DynamixelBus(desc, str(link)) as first:
+        assert first.set_torque(True).done == first.joints
+        drive(first, {"wheel_1": 3.0}, emu)
+    assert until(lambda: len(emu.trips) == 8)
+    assert emu.get(1, "bus_watchdog") == EXPIRED and emu.get(1, "goal_velocity") == 0
+    # the next controller clears the error at connect (torque is still on) and drives again
+    with DynamixelBus(desc, str(link), reconnect_interval_s=RECONNECT_S) as b:
+        assert [emu.get(j.id, "bus_watchdog") for j in desc.servos.joints] == [15] * 8
+        assert b.read_all()["wheel_1"].torque
+        res = b.write_goals({"wheel_1": 3.0, "pan": 0.5})
+        assert res.skipped == {} and set(res.sent) == {"wheel_1", "pan"}
+        b.read_all()
+        assert emu.get(1, "goal_velocity") == 42 and emu.get(7, "goal_position") == 2048 + round(0.5 / TICK)
+        assert b.health().counters["watchdog_trips"] == 0 and b.take_events() == []
+
+
+def test_a_stalled_driver_trips_the_servos_and_recovers(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    wheels = {f"wheel_{i}": 3.0 for i in (1, 2, 3, 4)}
+    assert bus.set_torque(True).done == bus.joints
+    drive(bus, wheels, emu)
+    stall_s = 2 * desc.control.watchdog_s
+    time.sleep(stall_s)  # the process stalls: no packet at all for 0.6 s
+    # the servos stopped by themselves (seen through the emulator's test API: no packet)
+    assert until(lambda: len(emu.trips) == 8)
+    assert [emu.get(i, "bus_watchdog") for i in range(1, 9)] == [EXPIRED] * 8
+    assert [emu.get(i, "goal_velocity") for i in (1, 2, 3, 4)] == [0] * 4
+    # the next cycle sees its own silence, finds them expired, clears, holds and re-arms them
+    bus.read_all()
+    assert bus.health().counters["watchdog_trips"] == 8
+    (event,) = bus.take_events()
+    assert event.startswith("servo bus watchdog expired on wheel_1 (id 1), wheel_2 (id 2), ")
+    assert "tilt (id 8): stopped by itself after 300 ms without an instruction packet" in event and "\n" not in event
+    silence_ms = float(event.split("longest silence: ")[1].split(" ms")[0])
+    assert silence_ms >= stall_s * 1000
+    assert bus.take_events() == []
+    assert [emu.get(i, "bus_watchdog") for i in range(1, 9)] == [15] * 8
+    assert [emu.get(i, "goal_velocity") for i in (1, 2, 3, 4)] == [0] * 4
+    assert emu.get(5, "goal_position") == emu.get(5, "present_position")
+    # goals take effect again
+    drive(bus, wheels, emu)
+    assert bus.health().status == BusStatus.OK and bus.health().counters["watchdog_trips"] == 8
+    # a stall right before a write: that write finds it, holds the servos, says so; the next moves them
+    time.sleep(stall_s)
+    res = bus.write_goals(wheels)
+    assert res.sent == {} and set(res.skipped) == set(wheels)
+    assert "bus watchdog had expired: cleared and re-armed, holding" in res.skipped["wheel_1"]
+    bus.read_all()
+    assert emu.get(1, "goal_velocity") == 0 and bus.health().counters["watchdog_trips"] == 16
+    assert len(bus.take_events()) == 1
+    assert bus.write_goals(wheels).sent == wheels
+    bus.read_all()
+    assert emu.get(1, "goal_velocity") == 42
+
+
+def test_backstop_check_finds_an_expiry_the_driver_did_not_cause(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    """A servo can expire while the driver keeps talking (e.g. it missed packets): the ~1 Hz check finds it."""
+    assert bus.set_torque(True, ["wheel_3"]).done == ("wheel_3",)
+    emu.set(3, "bus_watchdog", EXPIRED)
+    t0 = time.monotonic()
+    assert until(lambda: bus.read_all() is not None and bus.health().counters["watchdog_trips"] == 1, timeout=3.0)
+    assert time.monotonic() - t0 < 1.0 + 0.5  # the check interval, and a margin
+    (event,) = bus.take_events()
+    assert "wheel_3 (id 3)" in event and "wheel_1" not in event
+    silence_s = float(event.split("longest silence: ")[1].split(" ms")[0]) / 1000
+    assert silence_s < desc.control.watchdog_s  # not a silence of ours that could have tripped it
+    assert emu.get(3, "bus_watchdog") == 15

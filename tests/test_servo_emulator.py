@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -22,8 +23,16 @@ from dynamixel_sdk import (
     PortHandler,
 )
 
+from robot_agent.servos.dynamixel import TimedPortHandler
 from robot_agent.servos.emulator import BusEmulator, EmulatorError, control_table, parse_ids
-from robot_agent.servos.protocol import HardwareError, Instruction, encode_instruction, read_params
+from robot_agent.servos.protocol import (
+    HardwareError,
+    Instruction,
+    encode_instruction,
+    read_params,
+    sync_read_params,
+    write_params,
+)
 from robot_agent.servos.units import to_signed, to_unsigned
 
 REPO = Path(__file__).resolve().parent.parent
@@ -330,3 +339,190 @@ def test_cli_registered_and_bad_input(tmp_path: Path, capsys) -> None:  # noqa: 
     assert "bad id range" in capsys.readouterr().err
     assert cli.main(["servo-emulator", "--link", str(tmp_path / "x"), "--baud", "1234"]) == 2
     assert "not an XM430 rate" in capsys.readouterr().err
+
+
+# -- Bus Watchdog (98) -------------------------------------------------------------------------
+
+EXPIRED_RAW = 0xFF  # Bus Watchdog reads -1 once expired: 255 as the unsigned byte on the wire
+UNIT_S = 0.020  # the XM430's Bus Watchdog unit
+PATIENT_MS = 1000.0  # status timeout: a loaded machine may take far longer than the SDK's 34 ms
+
+
+@pytest.fixture
+def patient(emu: BusEmulator, desc) -> Iterator[tuple[PortHandler, PacketHandler]]:  # noqa: ANN001
+    """The SDK over the pty through the driver's port (the SDK's, with the status timeout set), so
+    a late reply on a loaded machine is waited for, not taken for silence."""
+    port = TimedPortHandler(emu.path, PATIENT_MS)
+    assert port.setBaudRate(desc.servos.baud)
+    yield port, PacketHandler(desc.servos.protocol)
+    port.closePort()
+
+
+def wait_for(pred, timeout: float = 5.0, step: float = 0.005) -> bool:  # noqa: ANN001
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return pred()
+
+
+def velocity_mode_running(ph, port, desc, dxl_id: int, goal: int) -> None:  # noqa: ANN001
+    """Velocity mode, torque on, ``goal`` units, and wait (talking) until it runs at the goal."""
+    assert ph.write1ByteTxRx(port, dxl_id, reg(desc, "operating_mode"), 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, dxl_id, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, dxl_id, reg(desc, "goal_velocity"), goal) == (COMM_SUCCESS, 0)
+    pv = reg(desc, "present_velocity")
+    assert wait_for(lambda: ph.read4ByteTxRx(port, dxl_id, pv)[0] == goal)
+
+
+def test_bus_watchdog_stops_a_velocity_servo_and_latches(emu: BusEmulator, patient, desc) -> None:  # noqa: ANN001
+    port, ph = patient
+    wd, gv, pv = reg(desc, "bus_watchdog"), reg(desc, "goal_velocity"), reg(desc, "present_velocity")
+    velocity_mode_running(ph, port, desc, 1, 100)
+    setting = 15
+    t_before = time.monotonic()
+    assert ph.write1ByteTxRx(port, 1, wd, setting) == (COMM_SUCCESS, 0)  # the last packet for a while
+    t_after = time.monotonic()
+    packets = emu.stats.packets
+    armed_s = setting * UNIT_S
+    # half-way through, it has not expired (looked at without a packet, which would feed it)
+    time.sleep(armed_s / 2)
+    value = emu.get(1, "bus_watchdog")
+    looked = time.monotonic()
+    if looked < t_before + armed_s:  # a loaded machine may have slept past it: then nothing to say
+        assert value == setting, f"expired early, within {looked - t_before:.3f} s of the last packet"
+    # nobody talks: the pty thread's own wake-up trips it, at the exact instant
+    assert wait_for(lambda: len(emu.trips) == 1)
+    assert emu.stats.packets == packets
+    (trip,) = emu.trips
+    assert trip.id == 1 and trip.stop == "goal velocity 0" and trip.setting_s == pytest.approx(armed_s)
+    assert t_before + armed_s - 1e-6 <= trip.t <= t_after + armed_s + 1e-6
+    assert str(trip).startswith("servo 1: bus watchdog expired after 300 ms without an instruction packet at t=")
+    # -1 (255 on the wire), goal velocity 0, and the shaft comes to rest
+    assert ph.read1ByteTxRx(port, 1, wd) == (EXPIRED_RAW, COMM_SUCCESS, 0)
+    assert to_signed(EXPIRED_RAW, 1) == -1
+    assert ph.read4ByteTxRx(port, 1, gv) == (0, COMM_SUCCESS, 0)
+    assert wait_for(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 0)
+    # the goals are read-only: a single write gets a data range error, a sync write is not applied
+    table = control_table(desc)
+    for name, value in (("goal_velocity", 50), ("goal_position", 100), ("goal_current", 10), ("goal_pwm", 10)):
+        r = table[name]
+        write = {2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[r.size]
+        assert write(port, 1, r.address, value) == (COMM_SUCCESS, DATA_RANGE), name
+    sw = GroupSyncWrite(port, ph, gv, 4)
+    for dxl_id in (1, 2):  # id 2 has no watchdog error: it takes the same sync write
+        sw.addParam(dxl_id, list((50).to_bytes(4, "little")))
+    assert sw.txPacket() == COMM_SUCCESS
+    assert ph.read4ByteTxRx(port, 1, gv)[0] == 0 and ph.read4ByteTxRx(port, 2, gv)[0] == 50
+    # talking again does not clear it (these reads are instruction packets, over more than 300 ms),
+    # nor does arming it again: only 0 does
+    end = time.monotonic() + 2 * armed_s
+    while time.monotonic() < end:
+        assert ph.read1ByteTxRx(port, 1, wd)[0] == EXPIRED_RAW
+        time.sleep(0.01)
+    assert ph.write1ByteTxRx(port, 1, wd, setting) == (COMM_SUCCESS, DATA_RANGE)
+    assert ph.read1ByteTxRx(port, 1, wd)[0] == EXPIRED_RAW
+    assert ph.write1ByteTxRx(port, 1, wd, 0) == (COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 1, wd) == (0, COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 1, gv, 50) == (COMM_SUCCESS, 0)
+    assert wait_for(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 50)
+    assert len(emu.trips) == 1 == emu.stats.watchdog_trips
+
+
+def test_bus_watchdog_holds_a_position_servo(emu: BusEmulator, patient, desc) -> None:  # noqa: ANN001
+    port, ph = patient
+    gp, pp = reg(desc, "goal_position"), reg(desc, "present_position")
+    start = ph.read4ByteTxRx(port, 7, pp)[0]
+    assert start == 2048  # pan rests at the centre of its turn
+    # slow (20 units = 313 ticks/s), so it expires mid-way to a goal 2.5 s away
+    assert ph.write4ByteTxRx(port, 7, reg(desc, "velocity_limit"), 20) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 7, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
+    t_goal = time.monotonic()
+    assert ph.write4ByteTxRx(port, 7, gp, 2048 + 800) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 7, reg(desc, "bus_watchdog"), 5) == (COMM_SUCCESS, 0)  # 100 ms
+    assert wait_for(lambda: len(emu.trips) == 1)
+    (trip,) = emu.trips
+    assert trip.setting_s == pytest.approx(0.1)
+    held = ph.read4ByteTxRx(port, 7, gp)[0]
+    assert trip.stop == f"holding position {held}"
+    ticks_per_s = 20 * desc.servos.velocity_unit_rpm / 60 * desc.servos.ticks_per_turn
+    assert start < held <= start + ticks_per_s * (trip.t - t_goal) + 2
+    time.sleep(0.3)  # it stays there: nothing to wait for, so a plain interval
+    assert ph.read4ByteTxRx(port, 7, pp)[0] == held
+    assert ph.read4ByteTxRx(port, 7, reg(desc, "present_velocity"))[0] == 0
+
+
+def test_bus_watchdog_watches_only_with_torque_on(emu: BusEmulator, patient, desc) -> None:  # noqa: ANN001
+    port, ph = patient
+    wd, te = reg(desc, "bus_watchdog"), reg(desc, "torque_enable")
+    assert ph.write1ByteTxRx(port, 3, wd, 1) == (COMM_SUCCESS, 0)  # 20 ms, torque off
+    time.sleep(0.2)  # ten times the setting with nobody talking: not watched, so nothing happens
+    assert emu.trips == [] and ph.read1ByteTxRx(port, 3, wd)[0] == 1
+    t_on = time.monotonic()
+    assert ph.write1ByteTxRx(port, 3, te, 1) == (COMM_SUCCESS, 0)  # from this packet on it watches
+    assert wait_for(lambda: len(emu.trips) == 1)
+    assert emu.trips[0].id == 3 and emu.trips[0].t >= t_on + UNIT_S
+    # torque off does not clear the error either
+    assert ph.write1ByteTxRx(port, 3, te, 0) == (COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 3, wd)[0] == EXPIRED_RAW
+
+
+def test_bus_watchdog_range_and_reboot(emu: BusEmulator, patient, desc) -> None:  # noqa: ANN001
+    port, ph = patient
+    wd = reg(desc, "bus_watchdog")
+    for raw in (128, 200, EXPIRED_RAW):  # -128, -56, -1 as the signed byte: read-only or out of range
+        assert ph.write1ByteTxRx(port, 4, wd, raw) == (COMM_SUCCESS, DATA_RANGE), raw
+    assert ph.write1ByteTxRx(port, 4, wd, 127) == (COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 4, wd)[0] == 127
+    assert ph.write1ByteTxRx(port, 4, wd, 1) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 4, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
+    assert wait_for(lambda: len(emu.trips) == 1)
+    assert ph.read1ByteTxRx(port, 4, wd)[0] == EXPIRED_RAW
+    # it is RAM: a reboot leaves it at 0, torque off, and the goals writable
+    assert ph.reboot(port, 4) == (COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 4, wd) == (0, COMM_SUCCESS, 0)
+    assert ph.read1ByteTxRx(port, 4, reg(desc, "torque_enable"))[0] == 0
+    assert ph.write4ByteTxRx(port, 4, reg(desc, "goal_position"), 1000) == (COMM_SUCCESS, 0)
+
+
+def test_bus_watchdog_feeding_and_the_split_at_expiry(desc) -> None:  # noqa: ANN001
+    """Without a pty, on a clock the test sets: which packets feed a servo, and where it stops."""
+    now = [0.0]
+    tau = 0.05
+    emu = BusEmulator(desc, ids=[1, 2], clock=lambda: now[0], time_constant_s=tau)
+    wd, gv, pp = reg(desc, "bus_watchdog"), reg(desc, "goal_velocity"), reg(desc, "present_position")
+
+    def send(at: float, packet: bytes) -> None:
+        now[0] = at
+        emu.handle_bytes(packet, now=at)
+
+    def write(dxl_id: int, addr: int, data: bytes) -> bytes:
+        return encode_instruction(dxl_id, Instruction.WRITE, write_params(addr, data))
+
+    for i in (1, 2):
+        send(0.0, write(i, reg(desc, "operating_mode"), b"\x01"))
+        send(0.0, write(i, reg(desc, "torque_enable"), b"\x01"))
+        send(0.0, write(i, gv, (100).to_bytes(4, "little")))
+        send(0.0, write(i, wd, b"\x0f"))  # 15 x 20 ms
+    corrupt = bytearray(encode_instruction(1, Instruction.READ, read_params(pp, 4)))
+    corrupt[-1] ^= 0xFF
+    send(0.25, encode_instruction(0xFE, Instruction.SYNC_READ, sync_read_params(pp, 4, [1, 2])))  # feeds both
+    send(0.50, encode_instruction(0xFE, Instruction.SYNC_READ, sync_read_params(pp, 4, [2])))  # not 1
+    send(0.52, bytes(corrupt))  # feeds nobody
+    send(0.54, encode_instruction(2, Instruction.PING))  # 2 only
+    send(0.57, encode_instruction(0xFE, Instruction.PING))  # a broadcast: everyone listening (1 already stopped)
+    now[0] = 0.60
+    assert emu.get(1, "bus_watchdog") == -1 and emu.get(1, "goal_velocity") == 0
+    assert emu.get(2, "bus_watchdog") == 15 and emu.get(2, "goal_velocity") == 100
+    assert [(trip.id, trip.t) for trip in emu.trips] == [(1, pytest.approx(0.55))]
+    # the model ran at the goal up to 0.55 s exactly, then relaxed to rest: velocity units x s
+    per_unit = desc.servos.velocity_unit_rpm / 60 * desc.servos.ticks_per_turn  # ticks/s per velocity unit
+    run = 100 * 0.55 - 100 * tau * (1 - math.exp(-0.55 / tau))
+    v_trip = 100 * (1 - math.exp(-0.55 / tau))
+    stop = v_trip * tau * (1 - math.exp(-(0.60 - 0.55) / tau))
+    assert emu.servo(1).shaft == pytest.approx(per_unit * (run + stop), rel=1e-9)
+    assert emu.servo(1).velocity == pytest.approx(v_trip * math.exp(-(0.60 - 0.55) / tau), rel=1e-9)
+    now[0] = 1.0
+    assert emu.get(2, "bus_watchdog") == -1
+    assert [(trip.id, trip.t) for trip in emu.trips] == [(1, pytest.approx(0.55)), (2, pytest.approx(0.87))]

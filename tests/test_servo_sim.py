@@ -272,3 +272,7 @@ def test_lost_bus_safe_state_and_reconnect(sim: SimServoBus) -> None:
     sim.reconnect()
     assert sim.health().status == BusStatus.OK
     assert sim.read_all()["wheel_1"].fresh
+
+
+def test_sim_bus_has_no_events(desc) -> None:  # noqa: ANN001
+    assert SimServoBus(desc).take_events() == []  # the interface's default: nothing to report

@@ -4,6 +4,11 @@
 
 creates a pseudo-terminal, links its slave at ``--link``, and serves Protocol 2.0 there until
 SIGINT or SIGTERM; then it removes the link. Point the agent at ``dynamixel:/tmp/mirrax-servos``.
+
+Each Bus Watchdog expiry prints one line to stderr as it happens, stamped with the instant of
+expiry on ``time.monotonic()`` (CLOCK_MONOTONIC, comparable across processes on Linux), e.g.
+``servo 1: bus watchdog expired after 300 ms without an instruction packet at t=1234.567890:
+stopped (goal velocity 0)``.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
     from robot_agent.commands import CommandError
-    from robot_agent.servos.emulator import BAUD_CODES, BusEmulator, EmulatorError, parse_ids
+    from robot_agent.servos.emulator import BAUD_CODES, BusEmulator, EmulatorError, WatchdogTrip, parse_ids
 
     try:
         desc = load_description(args.description)
@@ -64,7 +69,11 @@ def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: th
     link = Path(args.link)
     if not link.parent.is_dir():
         raise CommandError(f"cannot link at {link}: {link.parent} is not a directory")
-    emu = BusEmulator(desc, ids, link=link, baud=baud)
+
+    def report(trip: WatchdogTrip) -> None:
+        print(trip, file=sys.stderr, flush=True)
+
+    emu = BusEmulator(desc, ids, link=link, baud=baud, on_watchdog=report)
     try:
         emu.start()
     except (EmulatorError, OSError) as exc:
@@ -94,7 +103,7 @@ def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: th
         st = emu.stats
         print(
             f"mirrax servo-emulator: stopped after {st.packets} packets ({st.rx_bytes} bytes in, {st.tx_bytes} out, "
-            f"{st.crc_errors} CRC errors); removed {link}",
+            f"{st.crc_errors} CRC errors, {st.watchdog_trips} bus watchdog trips); removed {link}",
             flush=True,
         )
     return 0

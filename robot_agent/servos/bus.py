@@ -239,6 +239,11 @@ class ServoBus(ABC):
     def health(self) -> BusHealth:
         """Snapshot of the bus status, per-servo faults and counters."""
 
+    def take_events(self) -> list[str]:
+        """One-line events since the last call (e.g. a servo that stopped by its own Bus
+        Watchdog), oldest first, and forget them. Cheap: meant to be called every tick."""
+        return []
+
     def close(self) -> None:  # pragma: no cover - trivial default
         pass
 

@@ -9,6 +9,20 @@ status packet does while its Hardware Error Status is non-zero; it is also read 
 Every number comes from the robot description: control table addresses and sizes, units and
 gearing, IDs and operating modes, the baud rate, ``max_retries`` and ``timeout_ms``.
 
+The servos' own Bus Watchdog (98) is the last line of safety: each servo is armed to stop by
+itself ``control.watchdog_s`` after the last instruction packet it got (15 x 20 ms for 0.3 s), so
+the robot stops even when this process dies or hangs. Configuring a servo (connect, reconnect,
+reboot, a servo coming back) first writes 0 to it (clearing an expiry left by a controller that
+died: until then the servo refuses goals), then sets hold goals, then arms it (on connect, all of
+them once every servo is configured, so none waits on the others' set-up). The read cycle does
+not carry register 98; it is read (one 1-byte sync read of the servos in the cycle) when this
+driver itself was silent on the bus for ``WATCHDOG_ALARM_FRACTION`` of the armed time (the process
+stalled), and every ``WATCHDOG_CHECK_INTERVAL_S`` regardless. A servo found expired is cleared,
+given hold goals and re-armed; it counts in ``counters["watchdog_trips"]`` (one per servo), and
+each such finding is one line from :meth:`DynamixelBus.take_events`. Goals in the same
+:meth:`write_goals` call are not sent to it (reported in ``skipped``), so it holds until the next.
+Closing the driver leaves the watchdog armed: the servos stop ``watchdog_s`` after its last packet.
+
 Faults:
 - a servo that reports a hardware error is torqued off and reported (``ServoFault.HARDWARE_ERROR``);
   it takes no goals and no torque until :meth:`DynamixelBus.reboot`;
@@ -32,7 +46,7 @@ import math
 import select
 import termios
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, replace
 
 import serial
@@ -65,14 +79,31 @@ from robot_agent.servos.bus import (
     ServoTimeoutError,
     WriteResult,
 )
-from robot_agent.servos.protocol import ALERT, PREFIX_LEN, STATUS_OVERHEAD, STUFF_PATTERN, HardwareError, StatusError
-from robot_agent.servos.units import JointConversion, ServoUnits, to_signed, to_unsigned
+from robot_agent.servos.protocol import (
+    ALERT,
+    BUS_WATCHDOG_EXPIRED,
+    BUS_WATCHDOG_UNIT_S,
+    PREFIX_LEN,
+    STATUS_OVERHEAD,
+    STUFF_PATTERN,
+    HardwareError,
+    StatusError,
+)
+from robot_agent.servos.units import JointConversion, ServoUnits, bus_watchdog_units, to_signed, to_unsigned
 
 # In the SDK's status packets the error byte is parameter 0 and the data follow it; LEN counts
 # the instruction, the error byte and the CRC besides the data.
 _PKT_DATA = PKT_PARAMETER0 + 1
 _STATUS_LEN_EXTRA = STATUS_OVERHEAD - PREFIX_LEN
-_SIGNED = frozenset({"present_current", "present_velocity", "present_position", "goal_velocity", "goal_position", "homing_offset"})
+_SIGNED = frozenset({
+    "present_current", "present_velocity", "present_position", "goal_velocity", "goal_position", "homing_offset",
+    "bus_watchdog",
+})
+# A silence of ours on the bus this long, as a fraction of the armed Bus Watchdog time, prompts a
+# check of register 98: a check is one small read, a missed expiry refuses goals until the next.
+WATCHDOG_ALARM_FRACTION = 0.5
+# Register 98 is read at least this often (s) anyway, as a backstop (about 1 Hz: ~120 bytes/s).
+WATCHDOG_CHECK_INTERVAL_S = 1.0
 PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, serial.SerialException, termios.error)
 
 
@@ -81,19 +112,25 @@ class _PortGone(Exception):
 
 
 class TimedPortHandler(PortHandler):
-    """The SDK port with the description's status timeout, a waiting read, and byte counters."""
+    """The SDK port with the description's status timeout, a waiting read, byte counters, and the
+    silences between the instruction packets it sent (what the servos' Bus Watchdogs see)."""
 
     def __init__(self, port_name: str, timeout_ms: float) -> None:
         super().__init__(port_name)
         self.timeout_ms = timeout_ms
         self.tx_bytes = 0
         self.rx_bytes = 0
+        self.last_tx_s = time.monotonic()  # when the last packet was sent (time.monotonic)
+        self.longest_gap_s = 0.0  # the longest silence between two packets; the driver resets it
 
     def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = self.tx_time_per_byte * packet_length + self.timeout_ms
 
     def writePort(self, packet):  # noqa: N802, ANN001, ANN201 - SDK signature
+        now = time.monotonic()
+        self.longest_gap_s = max(self.longest_gap_s, now - self.last_tx_s)
+        self.last_tx_s = now
         n = self.ser.write(bytes(packet))
         self.tx_bytes += n or 0
         return n
@@ -151,6 +188,13 @@ class DynamixelBus(ServoBus):
         self.ct = dict(s.control_table)
         self.units = ServoUnits.from_description(desc)
         self.reconnect_interval_s = desc.control.watchdog_s if reconnect_interval_s is None else reconnect_interval_s
+        try:
+            self.watchdog_units = bus_watchdog_units(desc.control.watchdog_s)
+        except ValueError as exc:
+            raise DescriptionError(f"control.watchdog_s: {exc}") from None
+        self.watchdog_s = self.watchdog_units * BUS_WATCHDOG_UNIT_S  # as armed in the servos
+        self._next_watchdog_check = 0.0
+        self._events: list[str] = []
         homing = dict(homing or {})
         unknown = set(homing) - set(self.specs)
         if unknown:
@@ -170,7 +214,7 @@ class DynamixelBus(ServoBus):
         self._ever_connected = False
         self.counters = {
             "cycles": 0, "retries": 0, "crc_errors": 0, "timeouts": 0, "losses": 0, "reconnects": 0,
-            "clamps": 0, "tx_bytes": 0, "rx_bytes": 0,
+            "clamps": 0, "tx_bytes": 0, "rx_bytes": 0, "watchdog_trips": 0,
         }
         # the state block: Present Current .. Present Temperature, one contiguous read
         first = self.ct["present_current"][0]
@@ -325,7 +369,8 @@ class DynamixelBus(ServoBus):
                 pass
 
     def connect(self, strict: bool = False) -> bool:
-        """(Re)open the port, find every servo and configure it (mode, velocity limit, hold goals).
+        """(Re)open the port, find every servo and configure it (mode, velocity limit, hold goals,
+        Bus Watchdog armed).
 
         Servos that do not answer are ``NO_REPLY``; with ``strict`` the first of them raises
         :class:`ServoTimeoutError`. Returns whether the bus is up."""
@@ -345,7 +390,11 @@ class DynamixelBus(ServoBus):
                     if model != self.model_number:
                         self._mark(sv, ServoFault.WRONG_MODEL, f"{self._who(sv)} is model {model}, expected {self.model_number}")
                         continue
-                    self._configure(sv)
+                    self._configure(sv, arm=False)
+                # armed last, together: configuring the rest may take longer than the watchdog allows
+                for sv in servos:
+                    if sv.fault == ServoFault.OK:
+                        self._guarded(sv, self._arm)
             except _PortGone as exc:
                 self._lose(str(exc))
                 return False
@@ -356,6 +405,7 @@ class DynamixelBus(ServoBus):
             self._message = ""
             self._ever_connected = True
             self._next_attempt = time.monotonic() + self.reconnect_interval_s  # next NO_REPLY probe
+            self._next_watchdog_check = time.monotonic() + WATCHDOG_CHECK_INTERVAL_S
             if was_lost:
                 self.counters["reconnects"] += 1
             if strict:
@@ -374,8 +424,9 @@ class DynamixelBus(ServoBus):
         sv.fault = fault
         sv.message = message
 
-    def _configure(self, sv: _Servo) -> None:
-        """Bring one answering servo to the description's configuration; goals set to hold."""
+    def _configure(self, sv: _Servo, arm: bool = True) -> None:
+        """Bring one answering servo to the description's configuration; goals set to hold, Bus
+        Watchdog cleared and (if ``arm``) armed."""
         try:
             hw = HardwareError(self._read(sv, "hardware_error_status"))
             torque = self._read(sv, "torque_enable") == 1
@@ -389,10 +440,7 @@ class DynamixelBus(ServoBus):
                     self._write(sv, "operating_mode", int(sv.spec.mode))
                 if vlim != sv.velocity_limit:
                     self._write(sv, "velocity_limit", sv.velocity_limit)
-            if sv.spec.is_velocity:
-                self._write(sv, "goal_velocity", 0)
-            else:
-                self._write(sv, "goal_position", self._read(sv, "present_position"))
+            self._restart_watchdog(sv, arm)
         except ServoTimeoutError as exc:
             self._mark(sv, ServoFault.NO_REPLY, str(exc))
             return
@@ -404,6 +452,69 @@ class DynamixelBus(ServoBus):
         self._mark(sv, ServoFault.OK, "")
         if hw:
             self._hardware_fault(sv, hw)
+
+    def _hold(self, sv: _Servo) -> None:
+        """Goals that keep a servo where it is: a wheel at rest, a position servo where it is now."""
+        if sv.spec.is_velocity:
+            self._write(sv, "goal_velocity", 0)
+        else:
+            self._write(sv, "goal_position", self._read(sv, "present_position"))
+
+    def _restart_watchdog(self, sv: _Servo, arm: bool = True) -> None:
+        """Clear the Bus Watchdog as the e-manual says (0: goals are refused until then), hold, arm it."""
+        self._write(sv, "bus_watchdog", 0)
+        self._hold(sv)
+        if arm:
+            self._arm(sv)
+
+    def _arm(self, sv: _Servo) -> None:
+        self._write(sv, "bus_watchdog", self.watchdog_units)
+
+    def _guarded(self, sv: _Servo, step: Callable[[_Servo], None]) -> None:
+        """Run one step on a configured servo; a timeout or a refusal marks it (NO_REPLY, CONFIG_ERROR)."""
+        try:
+            step(sv)
+        except ServoTimeoutError as exc:
+            self._mark(sv, ServoFault.NO_REPLY, str(exc))
+        except ServoCommandError as exc:
+            self._mark(sv, ServoFault.CONFIG_ERROR, str(exc))
+
+    def _watch(self) -> set[str]:
+        """Read Bus Watchdog of the servos in the cycle if we fell silent for long or the backstop
+        interval passed; bring back the expired ones. Returns their names."""
+        port = self._port
+        if port is None:
+            raise _PortGone("port closed")
+        now = time.monotonic()
+        silence = max(port.longest_gap_s, now - port.last_tx_s)
+        if silence < WATCHDOG_ALARM_FRACTION * self.watchdog_s and now < self._next_watchdog_check:
+            return set()
+        self._next_watchdog_check = now + WATCHDOG_CHECK_INTERVAL_S
+        watched = [sv for sv in self._servos.values() if sv.fault == ServoFault.OK]
+        got = self._sync_read("bus_watchdog", watched) if watched else {}
+        port.longest_gap_s = 0.0  # after the check's own packet, which ended the silence
+        base = self.ct["bus_watchdog"][0]
+        expired = [
+            sv for sv in watched
+            if sv.spec.id in got and self._field(got[sv.spec.id][0], "bus_watchdog", base) == BUS_WATCHDOG_EXPIRED
+        ]
+        for sv in expired:
+            self._guarded(sv, self._restart_watchdog)
+        if expired:
+            self.counters["watchdog_trips"] += len(expired)
+            names = ", ".join(f"{sv.spec.name} (id {sv.spec.id})" for sv in expired)
+            self._events.append(
+                f"servo bus watchdog expired on {names}: stopped by itself after {self.watchdog_s * 1000:.0f} ms "
+                f"without an instruction packet (this driver's longest silence: {silence * 1000:.0f} ms); "
+                "cleared and re-armed, holding"
+            )
+        return {sv.spec.name for sv in expired}
+
+    def take_events(self) -> list[str]:
+        """The one-line events (Bus Watchdog expiries found) since the last call, oldest first."""
+        with self._lock:
+            events, self._events = self._events, []
+            return events
 
     def _hardware_fault(self, sv: _Servo, bits: HardwareError) -> None:
         sv.hardware_error = bits
@@ -486,6 +597,7 @@ class DynamixelBus(ServoBus):
                 return self._stale_states(ServoFault.BUS_LOST if self._status == BusStatus.LOST else None)
             try:
                 self._reprobe()
+                self._watch()
                 active = [sv for sv in self._servos.values() if sv.fault in (ServoFault.OK, ServoFault.HARDWARE_ERROR)]
                 got = self._sync_read(self._block, active) if active else {}
                 if active and not got:
@@ -535,37 +647,10 @@ class DynamixelBus(ServoBus):
         with self._lock:
             if not self._maybe_reconnect():
                 return WriteResult({}, tuple(clamps), {j: f"bus {self._status.value}" for j in applied}, self._status)
-            velocities: dict[int, int] = {}
-            positions: dict[int, int] = {}
-            sent: dict[str, float] = {}
-            skipped: dict[str, str] = {}
-            for name, value in applied.items():
-                sv = self._servos[name]
-                if sv.fault != ServoFault.OK:
-                    skipped[name] = sv.message or sv.fault.value
-                    continue
-                c = sv.conv
-                if sv.spec.is_velocity:
-                    raw = max(-sv.velocity_limit, min(sv.velocity_limit, c.joint_rate_to_velocity(value)))
-                    velocities[sv.spec.id] = raw
-                else:
-                    raw = c.joint_to_ticks(value)
-                    if sv.spec.mode == OperatingMode.POSITION:  # one turn: 0 .. ticks_per_turn - 1
-                        top = self.units.ticks_per_turn - 1
-                        if not 0 <= raw <= top:
-                            lo, hi = sorted((c.ticks_to_joint(0), c.ticks_to_joint(top)))
-                            raw = min(max(raw, 0), top)
-                            value = c.ticks_to_joint(raw)
-                            earlier = [k for k in clamps if k.joint == name]
-                            requested = earlier[0].requested if earlier else applied[name]
-                            clamps = [k for k in clamps if k.joint != name]
-                            clamps.append(
-                                Clamp(name, requested, value, max(lo, sv.spec.goal_lo), min(hi, sv.spec.goal_hi), sv.spec.unit)
-                            )
-                    positions[sv.spec.id] = raw
-                sent[name] = value
-            self.counters["clamps"] += len(clamps)
             try:
+                held = self._watch()
+                velocities, positions, sent, skipped, clamps = self._encode_goals(applied, clamps, held)
+                self.counters["clamps"] += len(clamps)
                 self._sync_write("goal_velocity", velocities)
                 self._sync_write("goal_position", positions)
             except ServoCommandError as exc:
@@ -577,6 +662,46 @@ class DynamixelBus(ServoBus):
                 self._lose(f"port {self.port_name} failed: {exc}")
                 return WriteResult({}, tuple(clamps), {j: "bus lost" for j in applied}, BusStatus.LOST)
             return WriteResult(sent, tuple(clamps), skipped, self._bus_status())
+
+    def _encode_goals(
+        self, applied: dict[str, float], clamps: list[Clamp], held: set[str]
+    ) -> tuple[dict[int, int], dict[int, int], dict[str, float], dict[str, str], list[Clamp]]:
+        """Register values per ID for the wheels' Goal Velocity and the rest's Goal Position, with
+        what was sent in joint units, what was skipped and why, and the clamps (a position-mode
+        goal outside the one turn is clamped again)."""
+        velocities: dict[int, int] = {}
+        positions: dict[int, int] = {}
+        sent: dict[str, float] = {}
+        skipped: dict[str, str] = {}
+        for name, value in applied.items():
+            sv = self._servos[name]
+            if sv.fault != ServoFault.OK:
+                skipped[name] = sv.message or sv.fault.value
+                continue
+            if name in held:
+                skipped[name] = "its bus watchdog had expired: cleared and re-armed, holding until the next goal"
+                continue
+            c = sv.conv
+            if sv.spec.is_velocity:
+                raw = max(-sv.velocity_limit, min(sv.velocity_limit, c.joint_rate_to_velocity(value)))
+                velocities[sv.spec.id] = raw
+            else:
+                raw = c.joint_to_ticks(value)
+                if sv.spec.mode == OperatingMode.POSITION:  # one turn: 0 .. ticks_per_turn - 1
+                    top = self.units.ticks_per_turn - 1
+                    if not 0 <= raw <= top:
+                        lo, hi = sorted((c.ticks_to_joint(0), c.ticks_to_joint(top)))
+                        raw = min(max(raw, 0), top)
+                        value = c.ticks_to_joint(raw)
+                        earlier = [k for k in clamps if k.joint == name]
+                        requested = earlier[0].requested if earlier else applied[name]
+                        clamps = [k for k in clamps if k.joint != name]
+                        clamps.append(
+                            Clamp(name, requested, value, max(lo, sv.spec.goal_lo), min(hi, sv.spec.goal_hi), sv.spec.unit)
+                        )
+                positions[sv.spec.id] = raw
+            sent[name] = value
+        return velocities, positions, sent, skipped, clamps
 
     def set_torque(self, enabled: bool, joints: Iterable[str] | None = None) -> CommandResult:
         specs = self.select(joints)
@@ -596,10 +721,7 @@ class DynamixelBus(ServoBus):
                         continue
                     try:
                         if enabled and not sv.torque:  # hold where it is: torque on never jumps
-                            if sp.is_velocity:
-                                self._write(sv, "goal_velocity", 0)
-                            else:
-                                self._write(sv, "goal_position", self._read(sv, "present_position"))
+                            self._hold(sv)
                         self._write(sv, "torque_enable", int(bool(enabled)))
                         sv.torque = bool(enabled)
                         done.append(sp.name)

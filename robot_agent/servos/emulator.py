@@ -9,6 +9,24 @@ Error Status bits of injected faults (and shuts torque off for the bits in the S
 stays silent for IDs it does not serve. Each servo has a first-order model so Present Position
 and Present Velocity follow the goals, capped at the Velocity Limit.
 
+Bus Watchdog (98), as the XM430 e-manual gives it for firmware 38 and later: 1..127 arms it (units
+of 20 ms), 0 disarms it and clears its error, anything else written is a Data Range error. While
+Torque Enable is 1, a servo whose last instruction packet is older than the setting stops at once
+(Profile Velocity and Acceleration taken as 0): in velocity mode Goal Velocity becomes 0 and the
+shaft follows with the model's time constant, as it follows any goal step; in position modes Goal
+Position becomes the present position. Bus Watchdog then reads -1, and until 0 is written to it
+the Goal registers (PWM, Current, Velocity, Position) refuse writes with a Data Range error (a
+sync or bulk write, which has no status, is simply not applied), and so does a write of 1..127
+(the emulator's choice: only 0 clears). More packets do not clear it; a reboot does (it is RAM).
+The motion is split at the instant of expiry, so the model stops exactly then, whether or not
+anyone is talking: the pty thread wakes at the next expiry even when the bus is quiet.
+
+What feeds a servo's watchdog: every instruction packet with a good CRC that the servo takes as
+meant for it, whatever its outcome: one to its own ID; a broadcast ping, write, reg write or
+action; a sync or bulk read or write that lists its ID. A sync or bulk packet that leaves it out
+does not feed it (a servo its controller stopped addressing stops too), nor do status packets,
+corrupt packets, or packets that arrive while it reboots.
+
 Fidelity notes: a pty has no wire, so replies arrive as fast as the threads run (the benchmark
 computes the 1 Mbps wire time from byte counts). Replies to sync and bulk reads come in the
 order of the request, skipping IDs that do not answer. The emulator only speaks Protocol 2.0.
@@ -20,6 +38,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import select
 import sys
 import struct
@@ -35,6 +54,9 @@ from robot_agent.description import RobotDescription, load_description
 from robot_agent.servos.protocol import (
     ALERT,
     BROADCAST_ID,
+    BUS_WATCHDOG_EXPIRED,
+    BUS_WATCHDOG_MAX,
+    BUS_WATCHDOG_UNIT_S,
     CorruptPacket,
     HardwareError,
     Instruction,
@@ -55,6 +77,8 @@ EXTENDED_POSITION_RANGE = 1048575
 HOMING_OFFSET_RANGE = 1044479
 OPERATING_MODES = frozenset({0, 1, 3, 4, 5, 16})
 POSITION_MODES = frozenset({3, 4, 5})  # position, extended, current-based position
+VELOCITY_MODE = 1
+GOAL_REGISTERS = frozenset({"goal_pwm", "goal_current", "goal_velocity", "goal_position"})  # read-only after expiry
 RETURN_DELAY_UNIT_S = 2e-6
 # model constants of the emulated servo (not robot numbers)
 DEFAULT_TIME_CONSTANT_S = 0.05
@@ -110,7 +134,7 @@ def _xm430_registers(model_number: int) -> tuple[Register, ...]:
         R("position_p_gain", 84, 2, True, False, 800),
         R("feedforward_2nd_gain", 88, 2, True, False, 0),
         R("feedforward_1st_gain", 90, 2, True, False, 0),
-        R("bus_watchdog", 98, 1, True, False, 0),
+        R("bus_watchdog", 98, 1, True, False, 0, True),
         R("goal_pwm", 100, 2, True, False, 0, True),
         R("goal_current", 102, 2, True, False, 0, True),
         R("goal_velocity", 104, 4, True, False, 0, True),
@@ -135,6 +159,36 @@ def _xm430_registers(model_number: int) -> tuple[Register, ...]:
 
 class EmulatorError(RuntimeError):
     pass
+
+
+@dataclass(frozen=True)
+class WatchdogTrip:
+    """One Bus Watchdog expiry: which servo, when (on the emulator's clock), and how it stopped."""
+
+    id: int
+    t: float  # s, the emulator's clock (time.monotonic by default): the instant of expiry
+    setting_s: float  # the interval without an instruction packet that it allowed
+    stop: str  # "goal velocity 0" or "holding position N"
+
+    def __str__(self) -> str:
+        return (
+            f"servo {self.id}: bus watchdog expired after {self.setting_s * 1000:.0f} ms without an instruction "
+            f"packet at t={self.t:.6f}: stopped ({self.stop})"
+        )
+
+    @classmethod
+    def parse(cls, line: str) -> WatchdogTrip | None:
+        """The trip a line printed by ``mirrax servo-emulator`` reports (None: not such a line)."""
+        m = _TRIP_LINE.fullmatch(line.strip())
+        if m is None:
+            return None
+        return cls(int(m["id"]), float(m["t"]), int(m["ms"]) / 1000, m["stop"])
+
+
+_TRIP_LINE = re.compile(
+    r"servo (?P<id>\d+): bus watchdog expired after (?P<ms>\d+) ms without an instruction packet "
+    r"at t=(?P<t>[-\d.]+): stopped \((?P<stop>[^)]*)\)"
+)
 
 
 def control_table(desc: RobotDescription) -> dict[str, Register]:
@@ -167,6 +221,7 @@ class EmulatedServo:
         self.shaft = 0.0  # ticks, without homing offset
         self.velocity = 0.0  # velocity units
         self.pending: tuple[int, bytes] | None = None  # reg write
+        self.last_instruction = emu.clock()  # s: the last instruction packet that fed its Bus Watchdog
         self._power_on(eeprom=True)
 
     # registers
@@ -217,6 +272,30 @@ class EmulatedServo:
         self._power_on(eeprom=False)
         self.boot_until = now + self.emu.boot_time_s
 
+    # Bus Watchdog
+    def watchdog_deadline(self) -> float | None:
+        """When the Bus Watchdog expires unless an instruction packet comes first (None: not watching)."""
+        setting = self.get("bus_watchdog")
+        if setting <= 0 or self.get("torque_enable") != 1:
+            return None
+        return self.last_instruction + setting * BUS_WATCHDOG_UNIT_S
+
+    @property
+    def watchdog_expired(self) -> bool:
+        return self.get("bus_watchdog") == BUS_WATCHDOG_EXPIRED
+
+    def expire_watchdog(self, t: float) -> WatchdogTrip:
+        """Stop at once and flag the error (call with the motion advanced to ``t``)."""
+        setting_s = self.get("bus_watchdog") * BUS_WATCHDOG_UNIT_S
+        if self.get("operating_mode") in POSITION_MODES:
+            self.set("goal_position", self.get("present_position"))
+            stop = f"holding position {self.get('goal_position')}"
+        else:
+            self.set("goal_velocity", 0)
+            stop = "goal velocity 0"
+        self.set("bus_watchdog", BUS_WATCHDOG_EXPIRED)
+        return WatchdogTrip(self.id, t, setting_s, stop)
+
     # dynamics
     def _ticks_per_s(self, velocity_units: float) -> float:
         return velocity_units * self.emu.velocity_unit_rpm / SECONDS_PER_MINUTE * self.emu.ticks_per_turn
@@ -233,7 +312,7 @@ class EmulatedServo:
                 self.shaft, vt = approach(self.shaft, target, vmax, tau, dt)
                 self.velocity = vt / self._ticks_per_s(1.0)
             else:
-                goal = self.get("goal_velocity") if (torque and mode == 1) else 0
+                goal = self.get("goal_velocity") if (torque and mode == VELOCITY_MODE) else 0
                 goal = max(-vlim, min(vlim, goal))
                 self.velocity, dx_units = relax(self.velocity, goal, tau, dt)
                 self.shaft += self._ticks_per_s(dx_units)
@@ -251,7 +330,7 @@ class EmulatedServo:
         self.set("present_input_voltage", self.voltage)
         self.set("present_temperature", self.temperature)
         self.set("moving", int(abs(vel) > self.get("moving_threshold")))
-        self.set("velocity_trajectory", self.get("goal_velocity") if self.get("operating_mode") == 1 else vel)
+        self.set("velocity_trajectory", self.get("goal_velocity") if self.get("operating_mode") == VELOCITY_MODE else vel)
         self.set("position_trajectory", self.get("goal_position") if torque else pos)
         tick = (self.get("realtime_tick") + round(dt * 1000)) % 32768
         self.set("realtime_tick", tick)
@@ -259,6 +338,10 @@ class EmulatedServo:
     # instruction semantics
     def _range(self, r: Register) -> tuple[int, int] | frozenset[int] | None:
         n = r.name
+        if n in GOAL_REGISTERS and self.watchdog_expired:
+            return frozenset()  # read-only until Bus Watchdog is cleared
+        if n == "bus_watchdog":
+            return (0, 0) if self.watchdog_expired else (0, BUS_WATCHDOG_MAX)
         if n == "operating_mode":
             return OPERATING_MODES
         if n == "goal_velocity":
@@ -351,7 +434,6 @@ _STATIC_RANGES: dict[str, tuple[int, int]] = {
     "position_p_gain": (0, 16383),
     "feedforward_2nd_gain": (0, 16383),
     "feedforward_1st_gain": (0, 16383),
-    "bus_watchdog": (0, 127),
     "profile_acceleration": (0, 32767),
     "profile_velocity": (0, 32767),
 }
@@ -370,6 +452,7 @@ class EmulatorStats:
     corrupted: int = 0
     dropped: int = 0
     baud_mismatch: int = 0
+    watchdog_trips: int = 0
     by_instruction: dict[str, int] = field(default_factory=dict)
 
 
@@ -390,7 +473,9 @@ class BusEmulator:
 
     Test API: :meth:`servo`, :meth:`get` / :meth:`set` (registers, no checks),
     :meth:`inject_fault`, :meth:`corrupt_replies`, :meth:`drop_replies`, :meth:`set_silent`,
-    :attr:`stats`. :meth:`handle_bytes` runs the protocol without a pty.
+    :attr:`stats`, :attr:`trips`. :meth:`handle_bytes` runs the protocol without a pty.
+    ``on_watchdog`` is called with each :class:`WatchdogTrip` as it happens, in whichever thread
+    advanced the model, with the emulator's lock held: keep it short (print a line).
     """
 
     def __init__(
@@ -405,6 +490,7 @@ class BusEmulator:
         boot_time_s: float = 0.0,
         check_baud: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        on_watchdog: Callable[[WatchdogTrip], None] | None = None,
     ) -> None:
         desc = desc or load_description()
         s = desc.servos
@@ -424,6 +510,8 @@ class BusEmulator:
         self.boot_time_s = boot_time_s
         self.check_baud = check_baud
         self.clock = clock
+        self.on_watchdog = on_watchdog
+        self.trips: list[WatchdogTrip] = []
         self.link = Path(link) if link is not None else None
         self._lock = threading.RLock()
         ids = sorted(set(ids)) if ids is not None else [j.id for j in s.joints]
@@ -565,11 +653,30 @@ class BusEmulator:
     # -- the protocol (no pty needed) ----------------------------------------------------------
 
     def _advance(self, now: float) -> None:
-        dt = now - self._last
-        if dt > 0:
-            for s in self.servos.values():
-                s.advance(dt)
-            self._last = now
+        """Move every servo on to ``now``; a Bus Watchdog expiring on the way stops it at that instant."""
+        if now <= self._last:
+            return
+        for s in self.servos.values():
+            t = self._last
+            deadline = s.watchdog_deadline()
+            if deadline is not None and deadline <= now:
+                t_trip = max(deadline, t)
+                s.advance(t_trip - t)
+                self._trip(s.expire_watchdog(t_trip))
+                t = t_trip
+            s.advance(now - t)
+        self._last = now
+
+    def _trip(self, trip: WatchdogTrip) -> None:
+        self.stats.watchdog_trips += 1
+        self.trips.append(trip)
+        if self.on_watchdog is not None:
+            self.on_watchdog(trip)
+
+    def _next_deadline(self) -> float | None:
+        with self._lock:
+            deadlines = [d for s in self.servos.values() if (d := s.watchdog_deadline()) is not None]
+        return min(deadlines, default=None)
 
     def handle_bytes(self, data: bytes, now: float | None = None) -> list[tuple[float, bytes]]:
         """Feed received bytes; return the replies as (delay before sending, bytes)."""
@@ -619,10 +726,22 @@ class BusEmulator:
         out.append((s.get("return_delay_time") * RETURN_DELAY_UNIT_S, bytes(pkt)))
 
     def _targets(self, packet_id: int, now: float) -> list[EmulatedServo]:
-        if packet_id == BROADCAST_ID:
-            return [s for s in self.servos.values() if self._answers(s, now)]
-        s = self.servos.get(packet_id)
-        return [s] if s is not None and self._answers(s, now) else []
+        """The listening servos a packet to ``packet_id`` is for; it feeds their Bus Watchdogs."""
+        if packet_id != BROADCAST_ID:
+            s = self._member(packet_id, now)
+            return [s] if s is not None else []
+        targets = [s for s in self.servos.values() if self._answers(s, now)]
+        for s in targets:
+            s.last_instruction = now
+        return targets
+
+    def _member(self, dxl_id: int, now: float) -> EmulatedServo | None:
+        """The listening servo a sync/bulk entry (or a unicast packet) names; it feeds its Bus Watchdog."""
+        s = self.servos.get(dxl_id)
+        if s is None or not self._answers(s, now):
+            return None
+        s.last_instruction = now
+        return s
 
     def _dispatch(self, p: Packet, now: float, out: list[tuple[float, bytes]]) -> None:
         inst = p.instruction
@@ -677,8 +796,8 @@ class BusEmulator:
                 return
             addr, length = struct.unpack("<HH", params[:4])
             for dxl_id in params[4:]:
-                s = self.servos.get(dxl_id)
-                if s is None or not self._answers(s, now) or s.get("status_return_level") < 1:
+                s = self._member(dxl_id, now)
+                if s is None or s.get("status_return_level") < 1:
                     continue
                 err, data = s.read(addr, length)
                 self._reply(out, s, err, data)
@@ -691,8 +810,8 @@ class BusEmulator:
             if length == 0 or len(body) % step:
                 return
             for k in range(0, len(body), step):
-                s = self.servos.get(body[k])
-                if s is None or not self._answers(s, now):
+                s = self._member(body[k], now)
+                if s is None:
                     continue
                 err, values = s.check_write(addr, body[k + 1 : k + step])
                 if err == StatusError.NONE:
@@ -702,8 +821,8 @@ class BusEmulator:
                 return
             for k in range(0, len(params), 5):
                 dxl_id, addr, length = struct.unpack("<BHH", params[k : k + 5])
-                s = self.servos.get(dxl_id)
-                if s is None or not self._answers(s, now) or s.get("status_return_level") < 1:
+                s = self._member(dxl_id, now)
+                if s is None or s.get("status_return_level") < 1:
                     continue
                 err, data = s.read(addr, length)
                 self._reply(out, s, err, data)
@@ -713,8 +832,8 @@ class BusEmulator:
                 dxl_id, addr, length = struct.unpack("<BHH", params[k : k + 5])
                 chunk = params[k + 5 : k + 5 + length]
                 k += 5 + length
-                s = self.servos.get(dxl_id)
-                if s is None or not self._answers(s, now) or len(chunk) != length:
+                s = self._member(dxl_id, now) if len(chunk) == length else None
+                if s is None:
                     continue
                 err, values = s.check_write(addr, chunk)
                 if err == StatusError.NONE:
@@ -738,18 +857,25 @@ class BusEmulator:
             return True
         return have == want
 
+    def _wait_s(self, poll_s: float) -> float:
+        """How long the pty thread may sleep: until the poll interval or the next watchdog expiry."""
+        deadline = self._next_deadline()
+        return poll_s if deadline is None else min(poll_s, max(0.0, deadline - self.clock()))
+
     def _serve(self) -> None:
         poll_s = self._parser.stale_s
         while not self._stop.is_set():
             try:
-                ready, _, _ = select.select([self._master, self._wake_r], [], [], poll_s)
+                ready, _, _ = select.select([self._master, self._wake_r], [], [], self._wait_s(poll_s))
             except (OSError, ValueError):
                 return
             if self._wake_r in ready:
                 return
             if self._master not in ready:
-                with self._lock:
-                    self._parser.feed(b"", self.clock())
+                with self._lock:  # quiet bus: time still passes, and watchdogs expire
+                    now = self.clock()
+                    self._advance(now)
+                    self._parser.feed(b"", now)
                 continue
             try:
                 data = os.read(self._master, 4096)

@@ -88,6 +88,13 @@ class HardwareError(IntFlag):
         return ", ".join(f.name.lower().replace("_", " ") for f in HardwareError if f and f in self)
 
 
+# Bus Watchdog (98) of the XM430 (firmware 38 and later), signed, one byte: 1..127 arms it in
+# units of 20 ms, 0 disarms it and clears its error, -1 is what it reads once it has expired.
+BUS_WATCHDOG_UNIT_S = 0.020
+BUS_WATCHDOG_MAX = 127
+BUS_WATCHDOG_EXPIRED = -1
+
+
 class PacketError(ValueError):
     """Bytes that are not a well-formed Protocol 2.0 packet."""
 

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from robot_agent.description import RobotDescription, Servos
+from robot_agent.servos.protocol import BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_S
 
 SECONDS_PER_MINUTE = 60.0
 MA_PER_A = 1000.0
@@ -38,6 +39,17 @@ def to_unsigned(value: int, size_bytes: int) -> int:
     if not -(1 << (bits - 1)) <= value < (1 << bits):
         raise OverflowError(f"{value} does not fit in {size_bytes} bytes")
     return value & ((1 << bits) - 1)
+
+
+def bus_watchdog_units(seconds: float) -> int:
+    """Bus Watchdog (98) setting for ``seconds`` (units of 20 ms); ValueError outside 1..127 units."""
+    units = round(seconds / BUS_WATCHDOG_UNIT_S)
+    if not 1 <= units <= BUS_WATCHDOG_MAX:
+        raise ValueError(
+            f"a bus watchdog of {seconds:g} s is {units} units of {BUS_WATCHDOG_UNIT_S * 1000:g} ms; "
+            f"the XM430 takes 1 to {BUS_WATCHDOG_MAX}"
+        )
+    return units
 
 
 def rpm_to_rad_s(rpm: float) -> float:
