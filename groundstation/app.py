@@ -251,7 +251,7 @@ class StationApp:
     def emergency_stop(self, client_id: int | None) -> None:
         self.drive.stop()
         self.link.send_estop(True)
-        log.warning("STOP pressed (client %s)", client_id)
+        log.warning("software stop pressed (client %s)", client_id)
         for panel in self._panels():
             if panel.drive_enabled.value:
                 panel.drive_enabled.value = False
@@ -272,9 +272,7 @@ class StationApp:
         self.scene_view.show_goal(float(p[0]), float(p[1]))
 
     def cancel_goal(self) -> None:
-        snap = self.link.snapshot()
-        if snap.pose is not None:
-            self.link.send_goal(*snap.pose)
+        self.link.send_mode(cancel=True)
         self.scene_view.clear_goal()
 
     def _on_scene_click(self, event) -> None:
@@ -404,7 +402,7 @@ class StationApp:
             line2 = "mode – · battery –"
         else:
             stop = ('<span style="background:#e03131;color:#fff;padding:0 6px;border-radius:3px;font-weight:700">'
-                    "E-STOP LATCHED</span> · ") if st.estop else ""
+                    "SOFTWARE STOP LATCHED</span> · ") if st.estop else ""
             line2 = f"{stop}mode <b>{st.mode}</b> · battery {st.battery_v:.1f} V · loop {st.loop_hz:.0f} Hz"
         pilot = self.pilot.pilot
         line3 = f"drawn legs {legs} · " + ("recorded mission: no robot to command" if self.review else
@@ -421,7 +419,7 @@ class StationApp:
         rows = []
         if st is not None:
             rows += [
-                ("mode", f"{st.mode}{' (e-stop latched)' if st.estop else ''}"),
+                ("mode", f"{st.mode}{' (software stop latched)' if st.estop else ''}"),
                 ("pose source", st.pose_source or "–"),
                 ("port transit", "on" if st.port_transit else "off"),
                 ("GSI · margin · width", f"{st.gsi:.3f} · {st.support_margin_m * 1000:.0f} mm · {st.footprint_width_m * 1000:.0f} mm"),

@@ -3,7 +3,7 @@
 Optional by design: without the ``evdev`` package or without a pad plugged in, the station says
 so in its UI and log and runs without it (no heavy dependency is added for it). With one, the
 left stick gives v_x / v_y, the right stick's x the yaw rate, L1 is the deadman (nothing moves
-unless it is held) and Circle is STOP. The pad drives only for the browser that holds control.
+unless it is held) and Circle is the software stop. The pad drives only for the browser that holds control.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class Gamepad:
             if any(n in dev.name.lower() for n in PAD_NAMES):
                 self._device = dev
                 self.available = True
-                self.status = f"Gamepad: {dev.name} — hold L1 to drive, Circle = STOP"
+                self.status = f"Gamepad: {dev.name} — hold L1 to drive, Circle = software stop"
                 return self.status
         self.status = "Gamepad: none found (plug in a PS4 pad and restart the station)"
         return self.status

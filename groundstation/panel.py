@@ -1,7 +1,7 @@
 """One browser's control panel: built per client, because controls are enabled only for the pilot.
 
 Every command callback checks the pilot lock on the server (a disabled control in the browser is
-a courtesy, not the guard). STOP is the one exception: any browser may stop the robot.
+a courtesy, not the guard). The software stop is the one exception: any browser may stop the robot.
 Callbacks with ``client_id`` None come from the server setting a value (snap-back, status sync)
 and never send commands.
 """
@@ -66,13 +66,15 @@ class ClientPanel:
         gui = self.client.gui
         lim = self.desc.limits
         self.banner = gui.add_markdown("", order=0)
-        self.stop_button = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP, order=1,
-                                          hint="E-stop: latches on the robot; any browser may press it (hotkey: space)")
+        self.stop_button = gui.add_button(
+            "SOFTWARE STOP", color="red", icon=viser.Icon.HAND_STOP, order=1,
+            hint="Latches on the robot at once; any browser may press it (hotkey: space). Not the safety "
+                 "function: that is the robot's hardware stop (power cut)")
         self.stop_button.on_click(self._on_stop)
-        self.stop_command = gui.add_command("STOP the robot (e-stop)", hotkey="space", icon=viser.Icon.HAND_STOP)
+        self.stop_command = gui.add_command("Software stop: stop the robot (latched)", hotkey="space", icon=viser.Icon.HAND_STOP)
         self.stop_command.on_trigger(self._on_stop)
-        self.reset_button = self._pilot_only(gui.add_button("Reset e-stop", color="gray", order=2,
-                                                            hint="Release a latched e-stop; nothing restarts by itself"))
+        self.reset_button = self._pilot_only(gui.add_button("Release stop", color="gray", order=2,
+                                                            hint="Release the latched software stop; nothing restarts by itself"))
         self.reset_button.on_click(self._on_reset)
         self.control_button = gui.add_button("Take control", color="blue", icon=viser.Icon.STEERING_WHEEL, order=3)
         self.control_button.on_click(self._on_control)
@@ -168,7 +170,7 @@ class ClientPanel:
             self.control_button.label = "Take control"
             self.control_button.color = "blue"
             self.control_button.disabled = pilot is not None
-            self.banner.content = ("**OBSERVER** — another browser is piloting; controls are disabled (STOP stays live)."
+            self.banner.content = ("**OBSERVER** — another browser is piloting; controls are disabled (SOFTWARE STOP stays live)."
                                    if pilot is not None else "**OBSERVER** — nobody is piloting. Take control to drive.")
             if self.drive_enabled.value:
                 self.drive_enabled.value = False

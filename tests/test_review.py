@@ -256,7 +256,7 @@ def test_review_in_the_browser(review_server, odom, desc, mission):
             page.goto(review_server)
             page.get_by_text("REVIEW", exact=False).first.wait_for(timeout=30_000)
             # no robot: nothing that commands one
-            for name in ("STOP", "Take control", "Apply legs", "Apply arm"):
+            for name in ("SOFTWARE STOP", "Take control", "Apply legs", "Apply arm"):
                 assert page.get_by_role("button", name=name, exact=True).count() == 0, name
             assert page.get_by_label("Drive enabled").count() == 0
             assert page.get_by_role("button", name="Play", exact=True).is_visible()

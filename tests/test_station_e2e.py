@@ -201,7 +201,7 @@ def test_page_loads_and_canvas_is_not_blank(pilot, robot):
         return colours > 40 and float(img.std()) > 8.0
 
     wait_until(drawn, 30, "a canvas with the robot, the grid and the map on it", interval=0.5)
-    assert pilot.get_by_role("button", name="STOP", exact=True).is_visible()
+    assert pilot.get_by_role("button", name="SOFTWARE STOP", exact=True).is_visible()
     assert pilot.get_by_role("button", name="Take control", exact=True).is_enabled()
 
 
@@ -237,8 +237,13 @@ def test_after_stopping_the_leg_change_applies_and_drawn_legs_move(pilot, robot)
     pilot.get_by_role("button", name="Apply legs", exact=True).click()
     wait_until(lambda: "accepted" in robot.outcomes("cmd_legs")[-1:], 10, "cmd_legs accepted")
     # 20 s: the simulated clock runs slower than real time while Chromium renders in software.
-    wait_until(lambda: abs(robot.leg("leg_1") - 70 * DEG) < 1.5 * DEG and abs(robot.leg("leg_2") + 70 * DEG) < 1.5 * DEG,
-               20, "joint_states legs at the trapezoid (70, -70) deg")
+    try:
+        wait_until(lambda: abs(robot.leg("leg_1") - 70 * DEG) < 1.5 * DEG and abs(robot.leg("leg_2") + 70 * DEG) < 1.5 * DEG,
+                   20, "joint_states legs at the trapezoid (70, -70) deg")
+    except AssertionError as exc:
+        legs = (robot.leg("leg_1") / DEG, robot.leg("leg_2") / DEG)
+        raise AssertionError(f"{exc}; legs at ({legs[0]:.1f}, {legs[1]:.1f}) deg, cmd_legs outcomes "
+                             f"{robot.outcomes('cmd_legs')}, mode {robot.status.mode}") from None
     # The page's robot follows: its drawn leg angles, and the picture itself.
     pilot.get_by_text("drawn legs φ1 70.0°, φ2 -70.0°", exact=False).first.wait_for(timeout=10_000)
     after = canvas_png(pilot)
@@ -250,13 +255,13 @@ def test_after_stopping_the_leg_change_applies_and_drawn_legs_move(pilot, robot)
 def test_stop_stops_the_robot_and_latches(pilot, robot):
     set_drive(pilot, 0.2, True)
     wait_until(lambda: robot.speed() > 0.05, 10, "the robot driving again")
-    pilot.get_by_role("button", name="STOP", exact=True).click()
+    pilot.get_by_role("button", name="SOFTWARE STOP", exact=True).click()
     wait_until(lambda: robot.status.estop, 3, "status estop true")
     wait_until(lambda: robot.speed() < 0.01, 3, "odom speed ~0 after STOP")
-    pilot.get_by_text("E-STOP LATCHED").first.wait_for(timeout=5_000)
+    pilot.get_by_text("SOFTWARE STOP LATCHED").first.wait_for(timeout=5_000)
     assert not pilot.get_by_label("Drive enabled").is_checked(), "STOP must untick drive"
     # Reset is explicit, and nothing restarts by itself.
-    pilot.get_by_role("button", name="Reset e-stop", exact=True).click()
+    pilot.get_by_role("button", name="Release stop", exact=True).click()
     wait_until(lambda: not robot.status.estop, 3, "status estop false after reset")
     time.sleep(0.5)
     assert robot.speed() < 0.01
