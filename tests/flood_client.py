@@ -7,6 +7,7 @@ Payloads: ``garbage`` (random bytes, a fresh one each time), ``absurd`` (a twist
 ``legs`` (a cmd_legs target far outside the joint limits). Prints one JSON line when done:
 ``{"sent": N, "flood_start": t0, "flood_end": t1, "estop_at": t}`` with time.monotonic()
 seconds, which on Linux any other process on the machine can compare with its own.
+:class:`Watcher` is the other side: odom and status as a watching process receives them.
 Used by tests/test_agent_flood.py and bench/bench_estop_flood.py.
 """
 
@@ -15,15 +16,112 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
+import threading
 import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from robot_agent.wire import messages as m  # noqa: E402
 from robot_agent.wire.messages import encode  # noqa: E402
-from robot_agent.wire.session import Bus, ZenohOptions  # noqa: E402
+from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port  # noqa: E402
+
+
+class Watcher:
+    """odom arrival times and the first status with the e-stop latched (this process's clock)."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.lock = threading.Lock()
+        self.odom: list[float] = []
+        self.statuses: list[float] = []
+        self.estop_seen: float | None = None
+        self.status = None
+        bus.subscribe("odom", lambda _msg, _raw: self._odom())
+        bus.subscribe("status", lambda msg, _raw: self._status(msg))
+
+    def _odom(self) -> None:
+        with self.lock:
+            self.odom.append(time.monotonic())
+
+    def _status(self, msg) -> None:
+        with self.lock:
+            self.status = msg
+            self.statuses.append(time.monotonic())
+            if msg.estop and self.estop_seen is None:
+                self.estop_seen = time.monotonic()
+
+    def largest_odom_gap(self, t0: float, t1: float) -> float:
+        with self.lock:
+            times = [t for t in self.odom if t0 <= t <= t1]
+        return max((b - a for a, b in zip(times, times[1:])), default=float("inf"))
+
+    def statuses_between(self, t0: float, t1: float) -> int:
+        with self.lock:
+            return sum(t0 <= t <= t1 for t in self.statuses)
+
+    def wait(self, pred, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if pred(self):
+                    return
+            time.sleep(0.01)
+        raise AssertionError(f"{what} not seen within {timeout} s")
+
+
+@dataclass
+class Robot:
+    """A simulated agent in its own process and a Zenoh client here watching it."""
+
+    endpoint: str
+    ns: str
+    agent: subprocess.Popen
+    bus: Bus
+    watcher: Watcher
+
+    def flood(self, topic: str, payload: str, count: int) -> dict:
+        """Run this script against the robot; its JSON report."""
+        done = subprocess.run(
+            [sys.executable, __file__, "--connect", self.endpoint, "--ns", self.ns, "--topic", topic,
+             "--payload", payload, "--count", str(count)],
+            capture_output=True, text=True, timeout=180, cwd=ROOT,
+        )
+        if done.returncode != 0:
+            raise RuntimeError(f"flood client failed: {done.stderr.strip()[-500:]}")
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@contextmanager
+def simulated_robot(log_path: Path) -> Iterator[Robot]:
+    """``mirrax agent --sim`` on a free loopback port, its log in ``log_path`` (a pipe nobody
+    reads would block its writes); stopped on exit, whatever happened."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ns = f"flood{uuid.uuid4().hex[:8]}"
+    with log_path.open("w") as log:
+        agent = subprocess.Popen(
+            [sys.executable, "-m", "robot_agent.cli", "agent", "--sim", "--listen", endpoint, "--ns", ns],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log,
+        )
+    bus = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns)
+    try:
+        watcher = Watcher(bus)
+        watcher.wait(lambda w: w.status is not None and len(w.odom) > 20, 60, "the agent's status and odom")
+        yield Robot(endpoint, ns, agent, bus, watcher)
+    finally:
+        bus.close()
+        agent.terminate()
+        try:
+            agent.wait(10)
+        except subprocess.TimeoutExpired:
+            agent.kill()
+            agent.wait(10)
 
 
 def payloads(kind: str, count: int) -> list[bytes]:

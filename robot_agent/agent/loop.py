@@ -337,6 +337,11 @@ class Agent:
         legs = np.array([self.states[leg].position for leg in LEGS])
         leg_rates = np.array([self.states[leg].velocity for leg in LEGS])
         self._wheel_angles = np.array([self.states[w].position for w in WHEELS])
+        for event in self.servos.take_events():
+            # The servos stopped by themselves (this loop was silent too long): do not drive on
+            # from a command that old; the operator's next one starts again.
+            self._note_fault(event)
+            self._cancel_goal(now)
         if self.sim is not None and dt > 0:
             hit = self.sim.step(dt, self.states)
             if hit and hit != self._collision:
@@ -454,8 +459,11 @@ class Agent:
         self._set_outcome("estop", "accepted")
 
     def _release(self, generation: int) -> str:
-        """A release of the e-stop that arrived at ``generation``."""
-        if self.latch.latched and not self.latch.release(generation):
+        """A release of the e-stop that arrived at ``generation``. With nothing latched it
+        changes nothing (it must not cut short a reconfiguration under way)."""
+        if not self.latch.latched:
+            return "accepted"
+        if not self.latch.release(generation):
             return "refused: an e-stop arrived after this release; send the release again"
         self._seen_generation = self.latch.generation
         return self.supervisor.reset().reason

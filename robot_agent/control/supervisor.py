@@ -185,6 +185,11 @@ class Supervisor:
         return self._port_transit
 
     @property
+    def leg_targets(self) -> tuple[float, float] | None:
+        """The legs' accepted target (rad), or None before the first tick."""
+        return self._leg_targets
+
+    @property
     def watchdog_active(self) -> bool:
         """True while the twist is zero because the watchdog fired (until the next twist)."""
         return self._watchdog_active
