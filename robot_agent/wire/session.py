@@ -463,42 +463,32 @@ class Bus:
         on_error: ErrorCallback | None = None,
     ) -> Subscription:
         """Call ``callback(msg, raw_bytes)`` for each message on ``topic``, in Zenoh's thread."""
+        t = lookup_topic(topic)
+        return self.subscribe_raw(topic, lambda raw, encoding: callback(decode_sample(t, raw, encoding), raw),
+                                  on_error=on_error)
+
+    def subscribe_raw(
+        self,
+        topic: str,
+        callback: Callable[[bytes, Any], None],
+        *,
+        on_error: ErrorCallback | None = None,
+    ) -> Subscription:
+        """Call ``callback(payload, encoding)`` for each sample on ``topic`` in Zenoh's thread,
+        undecoded (see :func:`decode_sample`): for a receiver that must act on every arrival but
+        decode later, or more cheaply. ``received`` counts the samples the callback took without
+        raising; what it raised goes to ``on_error``."""
         self._check_open()
         t = lookup_topic(topic)
         sub = Subscription(t, on_error or self.on_error)
 
         def handle(sample: Any) -> None:
             try:
-                raw = sample.payload.to_bytes()
-                msg = decode_sample(t, raw, sample.encoding)
-            except Exception as exc:
-                self._report(topic, exc if isinstance(exc, WireError) else WireError(f"{t.msgtype}: {exc}"), sub)
+                callback(sample.payload.to_bytes(), sample.encoding)
+            except Exception as exc:  # a bad payload (WireError) or the callback's own failure
+                self._report(topic, exc, sub)
                 return
             sub.received += 1
-            try:
-                callback(msg, raw)
-            except Exception as exc:
-                self._report(topic, exc, sub)
-
-        sub._subscriber = self.session.declare_subscriber(self.key(topic), handle)
-        with self._lock:
-            self._subscriptions.append(sub)
-        return sub
-
-    def subscribe_raw(self, topic: str, callback: Callable[[bytes, Any], None]) -> Subscription:
-        """Call ``callback(payload, encoding)`` for each sample on ``topic`` in Zenoh's thread,
-        undecoded (see :func:`decode_sample`): for a receiver that must act at once on every
-        arrival but wants the decoding off Zenoh's thread, or cheaper than a full decode."""
-        self._check_open()
-        t = lookup_topic(topic)
-        sub = Subscription(t, self.on_error)
-
-        def handle(sample: Any) -> None:
-            sub.received += 1
-            try:
-                callback(sample.payload.to_bytes(), sample.encoding)
-            except Exception as exc:
-                self._report(topic, exc, sub)
 
         sub._subscriber = self.session.declare_subscriber(self.key(topic), handle)
         with self._lock:
