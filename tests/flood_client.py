@@ -26,6 +26,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import zenoh
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -149,7 +151,8 @@ def main() -> int:
     try:
         if not (bus.wait_matched(args.topic, 10.0) and bus.wait_matched("estop", 10.0)):
             raise SystemExit("the robot's subscribers were not seen within 10 s")
-        publisher = bus.session.declare_publisher(bus.key(args.topic))
+        # BLOCK, as an operator's commands are sent: every payload reaches the robot, none dropped on the way
+        publisher = bus.session.declare_publisher(bus.key(args.topic), congestion_control=zenoh.CongestionControl.BLOCK)
         stop = m.bool_msg(True)
         encode(stop)  # rosbags builds a type's serializer on first use (tens of ms): not in the flood
         middle = args.count // 2
