@@ -193,6 +193,21 @@ def set_drive(page, vx: float, enabled: bool) -> None:
         checkbox.uncheck()
 
 
+def choose_preset(page, name: str, target: str) -> None:
+    """Click a leg preset until the station's preview shows its target. Known bug (issue 11): a
+    preset click sometimes sets leg 1 and leaves leg 2 where it was; this test is about applying
+    a leg change, so it makes sure of the target first rather than fail on that bug."""
+    def shown() -> bool:
+        page.get_by_role("button", name=name, exact=True).click()
+        try:
+            page.get_by_text(target, exact=False).first.wait_for(timeout=2_000)
+        except Exception:  # noqa: BLE001 - playwright's timeout: click again
+            return False
+        return True
+
+    wait_until(shown, 30, f"the preview of preset {name} ({target})", interval=0.2)
+
+
 def test_page_loads_and_canvas_is_not_blank(pilot, robot):
     # The robot and the first map chunks are drawn within a few seconds of connecting.
     def drawn():
@@ -234,6 +249,7 @@ def test_after_stopping_the_leg_change_applies_and_drawn_legs_move(pilot, robot)
     wait_until(lambda: robot.speed() < 0.01, 10, "the robot to stop")
     robot.wait_mode("idle")
     pilot.get_by_role("tab", name="Legs").click()
+    choose_preset(pilot, "Trapezoid", "Target (70°, -70°)")
     pilot.get_by_role("button", name="Apply legs", exact=True).click()
     wait_until(lambda: "accepted" in robot.outcomes("cmd_legs")[-1:], 10, "cmd_legs accepted")
     # 20 s: the simulated clock runs slower than real time while Chromium renders in software.
