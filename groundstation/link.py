@@ -154,6 +154,7 @@ class RobotLink:
 
     def start(self) -> None:
         self.bus = Bus.open(self.options, self.ns, on_error=self._on_error)
+        m.encode(m.bool_msg(True))  # rosbags builds a type's encoder on first use: not on the first STOP
         for topic in TELEMETRY:
             self.bus.subscribe(topic, getattr(self, f"_on_{topic}"))
         self.mapper.start()

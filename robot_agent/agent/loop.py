@@ -186,6 +186,8 @@ class Agent:
         if self.wire is None:
             return
         self.wire.declare_latched("robot_description", m.string_msg(self.urdf))
+        # rosbags builds a type's decoder on first use (milliseconds): not on the first stop
+        decode_sample(TOPICS["estop"], m.encode(m.bool_msg(True)), None)
         for topic in COMMAND_TOPICS:
             if topic in CALLBACK_TOPICS:
                 sub = self.wire.subscribe_raw(topic, lambda raw, enc, topic=topic: self._arrived(topic, raw, enc))
@@ -226,10 +228,11 @@ class Agent:
     def _stop_now(self) -> None:
         """Zero the wheels and hold the legs and the pan unit where they were last read, from
         whatever thread latched the stop; the loop's next write keeps them there."""
-        hold = {name: s.position for name, s in self.states.items() if name not in WHEELS and math.isfinite(s.position)}
+        goals = {name: s.position for name, s in self.states.items() if math.isfinite(s.position)}
+        goals.update({w: 0.0 for w in WHEELS})
         with self._actuation:
             try:
-                self.servos.write_goals({**{w: 0.0 for w in WHEELS}, **{k: hold[k] for k in hold if k in self.servos.specs}})
+                self.servos.write_goals(goals)
             except Exception:  # noqa: BLE001 - the loop writes the stop again on its next tick
                 log.exception("e-stop: immediate servo write failed")
 
@@ -572,7 +575,7 @@ class Agent:
         if not all(math.isfinite(v) for v in (gx, gy, theta)):
             return "refused: goal pose is not finite"
         reach = self.desc.control.goal_reach_m
-        if not (abs(gx - self.x[0]) <= reach and abs(gy - self.x[1]) <= reach and math.hypot(gx - self.x[0], gy - self.x[1]) <= reach):
+        if not math.hypot(gx - self.x[0], gy - self.x[1]) <= reach:  # an overflow to inf is refused too
             return f"refused: goal ({gx:.4g}, {gy:.4g}) m is farther than the {reach:g} m a goal may be from the robot"
         if self.supervisor.mode in (Mode.ESTOP, Mode.RECONFIGURING):
             return f"refused: cannot drive while {self.supervisor.mode.value}"
