@@ -395,10 +395,10 @@ class MissionReplay:
                         last = time.monotonic()  # the time the seek took is not played
                     elif self.playing:
                         dt = min(dt, 0.5)
-                        t = self._t + dt * self.speed
-                        if t >= self.duration:
-                            t, self.playing = self.duration, False
+                        t = min(self._t + dt * self.speed, self.duration)
                         self._seek(t, jump=False)
+                        if t >= self.duration:
+                            self.playing = False  # after the seek: who sees it stopped sees the end
                     if now - last_estimate > self.map_config.estimate_period_s:
                         last_estimate = now
                         self._state.mapper._maybe_estimate()  # noqa: SLF001 - the worker's step, run here
