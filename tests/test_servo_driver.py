@@ -103,14 +103,16 @@ def test_present_states_come_back_converted(bus: DynamixelBus, emu: BusEmulator)
     bus.write_goals({"wheel_1": 3.0})
     # wait through the driver, whose reads keep the bus watchdog fed
     assert until(lambda: bus.read_all()["wheel_1"].velocity == pytest.approx(42 * UNIT * 3))
+    before = emu.get(1, "present_position")  # the wheel turns on while we read: bracket it
     s = bus.read_all()
+    after = emu.get(1, "present_position")
     w = s["wheel_1"]
     assert w.fresh and w.fault == ServoFault.OK and w.torque
     assert w.velocity == pytest.approx(42 * UNIT * 3)  # 3.0216 rad/s at the wheel
     assert w.current == pytest.approx(100 * 2.69e-3)  # 0.269 A
     assert w.voltage == pytest.approx(14.8)
     assert w.temperature == 30.0
-    assert w.position == pytest.approx(emu.get(1, "present_position") * TICK * 3, abs=2 * TICK * 3)
+    assert (before - 2) * TICK * 3 <= w.position <= (after + 2) * TICK * 3
     assert s["leg_1"].position == pytest.approx(3000 * TICK / 3)  # 0.767 rad
     assert s["leg_1"].current == 0.0 and not s["leg_1"].torque
 
