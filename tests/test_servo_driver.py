@@ -20,6 +20,7 @@ from robot_agent.servos import (
 )
 from robot_agent.servos.dynamixel import DynamixelBus
 from robot_agent.servos.emulator import BusEmulator
+from waiting import until
 
 RECONNECT_S = 0.05
 UNIT = 0.229 * 2 * math.pi / 60  # rad/s per velocity unit
@@ -43,15 +44,6 @@ def bus(desc, emu: BusEmulator, link: Path) -> Iterator[DynamixelBus]:  # noqa: 
     b = DynamixelBus(desc, str(link), reconnect_interval_s=RECONNECT_S)
     yield b
     b.close()
-
-
-def until(pred, timeout: float = 2.0, step: float = 0.01) -> bool:  # noqa: ANN001
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
 
 
 def test_connect_configures_modes_and_velocity_limits(bus: DynamixelBus, emu: BusEmulator, desc) -> None:  # noqa: ANN001

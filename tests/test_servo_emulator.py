@@ -34,6 +34,7 @@ from robot_agent.servos.protocol import (
     write_params,
 )
 from robot_agent.servos.units import to_signed, to_unsigned
+from waiting import until
 
 REPO = Path(__file__).resolve().parent.parent
 ACCESS, DATA_RANGE, DATA_LENGTH, CRC_ERROR, INSTRUCTION_ERROR, ALERT = 7, 4, 5, 3, 2, 0x80
@@ -358,22 +359,13 @@ def patient(emu: BusEmulator, desc) -> Iterator[tuple[PortHandler, PacketHandler
     port.closePort()
 
 
-def wait_for(pred, timeout: float = 5.0, step: float = 0.005) -> bool:  # noqa: ANN001
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
-
-
 def velocity_mode_running(ph, port, desc, dxl_id: int, goal: int) -> None:  # noqa: ANN001
     """Velocity mode, torque on, ``goal`` units, and wait (talking) until it runs at the goal."""
     assert ph.write1ByteTxRx(port, dxl_id, reg(desc, "operating_mode"), 1) == (COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, dxl_id, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
     assert ph.write4ByteTxRx(port, dxl_id, reg(desc, "goal_velocity"), goal) == (COMM_SUCCESS, 0)
     pv = reg(desc, "present_velocity")
-    assert wait_for(lambda: ph.read4ByteTxRx(port, dxl_id, pv)[0] == goal)
+    assert until(lambda: ph.read4ByteTxRx(port, dxl_id, pv)[0] == goal)
 
 
 def test_bus_watchdog_stops_a_velocity_servo_and_latches(emu: BusEmulator, patient, desc) -> None:  # noqa: ANN001
@@ -393,7 +385,7 @@ def test_bus_watchdog_stops_a_velocity_servo_and_latches(emu: BusEmulator, patie
     if looked < t_before + armed_s:  # a loaded machine may have slept past it: then nothing to say
         assert value == setting, f"expired early, within {looked - t_before:.3f} s of the last packet"
     # nobody talks: the pty thread's own wake-up trips it, at the exact instant
-    assert wait_for(lambda: len(emu.trips) == 1)
+    assert until(lambda: len(emu.trips) == 1)
     assert emu.stats.packets == packets
     (trip,) = emu.trips
     assert trip.id == 1 and trip.stop == "goal velocity 0" and trip.setting_s == pytest.approx(armed_s)
@@ -403,7 +395,7 @@ def test_bus_watchdog_stops_a_velocity_servo_and_latches(emu: BusEmulator, patie
     assert ph.read1ByteTxRx(port, 1, wd) == (EXPIRED_RAW, COMM_SUCCESS, 0)
     assert to_signed(EXPIRED_RAW, 1) == -1
     assert ph.read4ByteTxRx(port, 1, gv) == (0, COMM_SUCCESS, 0)
-    assert wait_for(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 0)
+    assert until(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 0)
     # the goals are read-only: a single write gets a data range error, a sync write is not applied
     table = control_table(desc)
     for name, value in (("goal_velocity", 50), ("goal_position", 100), ("goal_current", 10), ("goal_pwm", 10)):
@@ -426,7 +418,7 @@ def test_bus_watchdog_stops_a_velocity_servo_and_latches(emu: BusEmulator, patie
     assert ph.write1ByteTxRx(port, 1, wd, 0) == (COMM_SUCCESS, 0)
     assert ph.read1ByteTxRx(port, 1, wd) == (0, COMM_SUCCESS, 0)
     assert ph.write4ByteTxRx(port, 1, gv, 50) == (COMM_SUCCESS, 0)
-    assert wait_for(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 50)
+    assert until(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 50)
     assert len(emu.trips) == 1 == emu.stats.watchdog_trips
 
 
@@ -441,7 +433,7 @@ def test_bus_watchdog_holds_a_position_servo(emu: BusEmulator, patient, desc) ->
     t_goal = time.monotonic()
     assert ph.write4ByteTxRx(port, 7, gp, 2048 + 800) == (COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 7, reg(desc, "bus_watchdog"), 5) == (COMM_SUCCESS, 0)  # 100 ms
-    assert wait_for(lambda: len(emu.trips) == 1)
+    assert until(lambda: len(emu.trips) == 1)
     (trip,) = emu.trips
     assert trip.setting_s == pytest.approx(0.1)
     held = ph.read4ByteTxRx(port, 7, gp)[0]
@@ -461,7 +453,7 @@ def test_bus_watchdog_watches_only_with_torque_on(emu: BusEmulator, patient, des
     assert emu.trips == [] and ph.read1ByteTxRx(port, 3, wd)[0] == 1
     t_on = time.monotonic()
     assert ph.write1ByteTxRx(port, 3, te, 1) == (COMM_SUCCESS, 0)  # from this packet on it watches
-    assert wait_for(lambda: len(emu.trips) == 1)
+    assert until(lambda: len(emu.trips) == 1)
     assert emu.trips[0].id == 3 and emu.trips[0].t >= t_on + UNIT_S
     # torque off does not clear the error either
     assert ph.write1ByteTxRx(port, 3, te, 0) == (COMM_SUCCESS, 0)
@@ -477,7 +469,7 @@ def test_bus_watchdog_range_and_reboot(emu: BusEmulator, patient, desc) -> None:
     assert ph.read1ByteTxRx(port, 4, wd)[0] == 127
     assert ph.write1ByteTxRx(port, 4, wd, 1) == (COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 4, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
-    assert wait_for(lambda: len(emu.trips) == 1)
+    assert until(lambda: len(emu.trips) == 1)
     assert ph.read1ByteTxRx(port, 4, wd)[0] == EXPIRED_RAW
     # it is RAM: a reboot leaves it at 0, torque off, and the goals writable
     assert ph.reboot(port, 4) == (COMM_SUCCESS, 0)
