@@ -14,8 +14,10 @@ from pathlib import Path
 
 from groundstation.export import map_arrays, rebuild_map, write_cloud, write_gamma_csv
 from groundstation.recording.reader import ReadReport, read_messages
-from groundstation.recording.simulate import record_simulated_mission
 from robot_agent.description import load_description
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from simulated_mission import record_simulated_mission  # noqa: E402  (the tests' mission fixture)
 
 SECONDS = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_agent.commands.agent import build_agent  # noqa: E402
-from robot_agent.commands.station import start_station  # noqa: E402
+from mirrax.commands.agent import build_agent  # noqa: E402
+from mirrax.commands.station import start_station  # noqa: E402
 from robot_agent.wire import messages as m  # noqa: E402
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port  # noqa: E402
 

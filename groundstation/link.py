@@ -31,6 +31,7 @@ from groundstation.mapper import MapBuilder, MapConfig
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions
+from robot_agent.wire.status import StatusReport
 
 log = logging.getLogger("mirrax.station.link")
 
@@ -41,40 +42,6 @@ LATENCY_WINDOW_S = 30.0
 
 
 @dataclass(frozen=True, slots=True)
-class ServoRow:
-    name: str
-    id: int
-    position: float
-    velocity: float
-    current_a: float
-    voltage_v: float
-    temperature_c: float
-    hardware_error: int
-    torque_on: bool
-    fault: str
-
-
-@dataclass(frozen=True, slots=True)
-class RobotStatusView:
-    stamp: float = 0.0
-    mode: str = ""
-    estop: bool = False
-    port_transit: bool = False
-    pose_source: str = ""
-    faults: tuple[str, ...] = ()
-    battery_v: float = 0.0
-    gsi: float = 0.0
-    support_margin_m: float = 0.0
-    footprint_width_m: float = 0.0
-    last_command: str = ""
-    last_outcome: str = ""
-    outcome_seq: int = 0
-    servos: tuple[ServoRow, ...] = ()
-    loop_hz: float = 0.0
-    loop_jitter_ms: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
 class Snapshot:
     """The robot as last heard, and the link's health (station clock)."""
 
@@ -82,7 +49,7 @@ class Snapshot:
     twist: tuple[float, float, float] = (0.0, 0.0, 0.0)  # body frame
     odom_stamp: float = 0.0
     joints: dict[str, float] = field(default_factory=dict)
-    status: RobotStatusView | None = None
+    status: StatusReport | None = None
     age_s: float = math.inf  # since the last message of any kind
     latency_ms: float | None = None
     stamp_age_ms: float | None = None  # station wall clock - odom stamp
@@ -99,21 +66,6 @@ class Notice:
     level: str  # "refusal", "fault", "info", "warning"
     title: str
     body: str
-
-
-def _status_view(msg: Any) -> RobotStatusView:
-    servos = tuple(
-        ServoRow(s.name, int(s.id), s.position, s.velocity, s.current_a, s.voltage_v, s.temperature_c,
-                 int(s.hardware_error), bool(s.torque_on), s.fault)
-        for s in msg.servos
-    )
-    return RobotStatusView(
-        stamp=m.header_stamp_s(msg), mode=msg.mode, estop=bool(msg.estop), port_transit=bool(msg.port_transit),
-        pose_source=msg.pose_source, faults=tuple(msg.faults), battery_v=msg.battery_v, gsi=msg.gsi,
-        support_margin_m=msg.support_margin_m, footprint_width_m=msg.footprint_width_m,
-        last_command=msg.last_command, last_outcome=msg.last_outcome, outcome_seq=int(msg.outcome_seq),
-        servos=servos, loop_hz=msg.loop_hz, loop_jitter_ms=msg.loop_jitter_ms,
-    )
 
 
 class _RateMeter:
@@ -195,7 +147,7 @@ class RobotLink:
         return out
 
     def on_status(self, listener) -> None:
-        """Call ``listener(RobotStatusView)`` on every status (in Zenoh's thread: keep it short)."""
+        """Call ``listener(StatusReport)`` on every status (in Zenoh's thread: keep it short)."""
         self._status_listeners.append(listener)
 
     def _notice(self, level: str, title: str, body: str) -> None:
@@ -258,7 +210,7 @@ class RobotLink:
 
     def _on_status(self, msg: Any, _raw: bytes) -> None:
         self._touch("status")
-        view = _status_view(msg)
+        view = StatusReport.from_msg(msg)
         with self._lock:
             self._snap = replace(self._snap, status=view)
         if self._seen_seq is None:

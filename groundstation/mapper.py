@@ -161,7 +161,7 @@ class MapBuilder:
                                      msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max,
                                      time.monotonic() if arrived is None else arrived))
         elif topic == "gamma":
-            self.add_gamma(GammaReading.from_message(msg))
+            self.add_gamma(m.read_gamma_counts(msg))
 
     # -- output, for the render thread --------------------------------------------------------
 

@@ -11,8 +11,8 @@ import math
 
 from pydantic import BaseModel, ConfigDict
 
-from robot_agent.control.supervisor import in_straight_line
 from robot_agent.description import RobotDescription
+from robot_agent.model.geometry import in_straight_line
 
 
 class LegPreset(BaseModel):

@@ -36,11 +36,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from groundstation.link import Notice, RobotStatusView, Snapshot, _status_view
+from groundstation.link import Notice, Snapshot
 from groundstation.mapper import MapBuilder, MapConfig
 from groundstation.recording.reader import MissionFileError, ReadReport, read_messages
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
+from robot_agent.wire.status import StatusReport
 
 log = logging.getLogger("mirrax.station.review")
 
@@ -127,7 +128,7 @@ class MissionReplay:
         self.playing = False
         self.speed = 1.0
         self._t = 0.0
-        self._status_cache: tuple[int, RobotStatusView] | None = None
+        self._status_cache: tuple[int, StatusReport] | None = None
         self._snap = Snapshot()
         self._pending: float | None = None
         self._wake = threading.Event()
@@ -319,12 +320,12 @@ class MissionReplay:
         for fault in sorted(set(view.faults) - set(before.faults)):
             self._notices.append(Notice("fault", "Robot fault (recorded)", fault))
 
-    def _status(self, k: int) -> RobotStatusView | None:
+    def _status(self, k: int) -> StatusReport | None:
         cache = self._status_cache
         if cache is not None and cache[0] == k:
             return cache[1]
         try:
-            view = _status_view(m.decode(self._data[k], self.msgtypes[int(self._topics[k])]))
+            view = StatusReport.from_msg(m.decode(self._data[k], self.msgtypes[int(self._topics[k])]))
         except m.WireError:
             return None
         self._status_cache = (k, view)

@@ -10,6 +10,7 @@ station) takes its numbers from a :class:`RobotDescription`, never from literals
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import tomllib
 from functools import cached_property, lru_cache
@@ -18,7 +19,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+# assets/ is installed as the package mirrax_assets (setup.py); a regular package on disk, so
+# its files() is a real directory that worlds and message folders can be listed from.
+ASSETS_DIR = Path(str(importlib.resources.files("mirrax_assets")))
 DEFAULT_DESCRIPTION = ASSETS_DIR / "mirrax.toml"
 
 Positive = Annotated[float, Field(gt=0)]

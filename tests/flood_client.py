@@ -108,7 +108,7 @@ def simulated_robot(log_path: Path) -> Iterator[Robot]:
     ns = f"flood{uuid.uuid4().hex[:8]}"
     with log_path.open("w") as log:
         agent = subprocess.Popen(
-            [sys.executable, "-m", "robot_agent.cli", "agent", "--sim", "--listen", endpoint, "--ns", ns],
+            [sys.executable, "-m", "mirrax.cli", "agent", "--sim", "--listen", endpoint, "--ns", ns],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log,
         )
     bus = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns)

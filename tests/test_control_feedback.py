@@ -15,7 +15,6 @@ from robot_agent.control.feedback import (
     feedback_velocity,
     scale_to_limits,
     teleop_reference,
-    wrap_angle,
 )
 from robot_agent.description import load_description
 from robot_agent.model.kinematics import KinematicParams, actuation_matrix
@@ -26,33 +25,6 @@ U_LIM = np.array(DESC.actuator_limits)
 W_MAX = DESC.wheel_rate_limit
 CTRL = FeedbackController.from_description(DESC)
 AT_REST = np.zeros(5)
-
-
-# --- wrap_angle ----------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize(
-    ("angle", "expected"),
-    [
-        (0.0, 0.0),
-        (math.pi, math.pi),
-        (-math.pi, math.pi),  # (-pi, pi]: -pi maps to +pi
-        (3 * math.pi, math.pi),
-        (2 * math.pi + 0.1, 0.1),
-        (-0.1, -0.1),
-        (-6.0, 2 * math.pi - 6.0),
-    ],
-)
-def test_wrap_angle_cases(angle, expected):
-    assert wrap_angle(angle) == pytest.approx(expected, abs=1e-12)
-
-
-@given(st.floats(-1e4, 1e4, allow_nan=False))
-def test_wrap_angle_range_and_equivalence(angle):
-    w = wrap_angle(angle)
-    assert -math.pi < w <= math.pi
-    turns = (angle - w) / (2 * math.pi)
-    assert turns == pytest.approx(round(turns), abs=1e-9)
 
 
 # --- feedback law --------------------------------------------------------------------------

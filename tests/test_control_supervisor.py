@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from robot_agent.control.supervisor import Mode, Supervisor, in_straight_line
+from robot_agent.control.supervisor import Mode, Supervisor
+from robot_agent.model.geometry import in_straight_line
 from robot_agent.description import load_description
 
 DESC = load_description()

@@ -10,7 +10,7 @@ import pytest
 from numpy.polynomial import Polynomial
 from numpy.polynomial.legendre import leggauss
 
-from robot_agent.control.feedback import wrap_angle
+from robot_agent.model.frames import wrap_angle
 from robot_agent.control.trajectory import (
     Trajectory,
     TrajectoryConfig,

@@ -14,7 +14,7 @@ import pytest
 from groundstation.export import map_arrays, rebuild_map
 from groundstation.mapper import MapBuilder
 from groundstation.recording.reader import inspect
-from groundstation.recording.simulate import record_simulated_mission
+from simulated_mission import record_simulated_mission
 
 pytestmark = pytest.mark.timeout(300)
 MIRRAX = str(Path(sys.executable).with_name("mirrax"))

@@ -8,7 +8,11 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from hypothesis import given
+from hypothesis import strategies as st
+
 from robot_agent.model import frames
+from robot_agent.model.frames import wrap_angle
 from robot_agent.model.kinematics import KinematicParams, wheel_positions
 from robot_agent.model.urdf import build_urdf
 
@@ -110,3 +114,30 @@ def test_quaternion_round_trip():
         q = frames.quaternion_xyzw(r)
         assert np.linalg.norm(q) == pytest.approx(1) and q[3] >= 0
         np.testing.assert_allclose(frames.rotation_from_quaternion(q), r, atol=1e-12)
+
+
+# --- wrap_angle ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("angle", "expected"),
+    [
+        (0.0, 0.0),
+        (math.pi, math.pi),
+        (-math.pi, math.pi),  # (-pi, pi]: -pi maps to +pi
+        (3 * math.pi, math.pi),
+        (2 * math.pi + 0.1, 0.1),
+        (-0.1, -0.1),
+        (-6.0, 2 * math.pi - 6.0),
+    ],
+)
+def test_wrap_angle_cases(angle, expected):
+    assert wrap_angle(angle) == pytest.approx(expected, abs=1e-12)
+
+
+@given(st.floats(-1e4, 1e4, allow_nan=False))
+def test_wrap_angle_range_and_equivalence(angle):
+    w = wrap_angle(angle)
+    assert -math.pi < w <= math.pi
+    turns = (angle - w) / (2 * math.pi)
+    assert turns == pytest.approx(round(turns), abs=1e-9)

@@ -199,7 +199,7 @@ def review_server(mission):
     from test_station_e2e import wait_until
 
     port = free_tcp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "robot_agent.cli", "review", str(mission), "--port", str(port)],
+    proc = subprocess.Popen([sys.executable, "-m", "mirrax.cli", "review", str(mission), "--port", str(port)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines: list[str] = []

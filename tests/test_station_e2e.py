@@ -106,7 +106,7 @@ def chromium() -> Path:
 def demo(tmp_path_factory):
     web_port, zenoh_port = free_tcp_port(), free_tcp_port()
     missions = tmp_path_factory.mktemp("missions")
-    cmd = [sys.executable, "-m", "robot_agent.cli", "demo", "--port", str(web_port), "--zenoh-port", str(zenoh_port),
+    cmd = [sys.executable, "-m", "mirrax.cli", "demo", "--port", str(web_port), "--zenoh-port", str(zenoh_port),
            "--no-gamepad", "--record", str(missions)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})

@@ -23,7 +23,7 @@ from groundstation.mapping.gamma import (
 )
 from groundstation.mapping.voxels import VoxelMap
 from robot_agent.model import frames
-from robot_agent.sim.gamma import DetectorParams, recorded_rate, response
+from robot_agent.model.detector import DetectorParams, recorded_rate, response
 from robot_agent.wire import messages as m
 
 SOURCE = np.array([2.0, 1.0, 0.5])
@@ -92,7 +92,7 @@ def test_reading_from_a_gamma_counts_message(desc):
     q = frames.quaternion_xyzw(t[:3, :3])
     msg = m.decode(m.encode(m.gamma_counts(12.5, 17, 0.1, 0.0998, 170.3, m.pose(*t[:3, 3], orientation=m.quaternion(*q)), 30.0)),
                    m.GAMMA_COUNTS)
-    r = GammaReading.from_message(msg)
+    r = m.read_gamma_counts(msg)
     assert (r.stamp, r.counts, r.live_time_s, r.interval_s) == pytest.approx((12.5, 17, 0.0998, 0.1))
     assert r.position == pytest.approx(t[:3, 3])
     assert r.boresight == pytest.approx(t[:3, 0])

@@ -13,6 +13,7 @@ from rosbags.typesys import get_types_from_msg
 from robot_agent.wire import keys
 from robot_agent.wire import messages as m
 from robot_agent.wire.messages import WireError, decode, encode
+from robot_agent.wire.status import ServoReport, StatusReport
 
 SEP = "=" * 80
 
@@ -139,18 +140,17 @@ def test_gamma_counts():
 
 
 def test_servo_and_robot_status():
-    servos = [
-        m.servo_status("wheel_1", 1, 0.5, 2.0, 0.3, 14.8, 41.0, 0, True),
-        m.servo_status("leg_1", 5, 1.57, 0.0, 0.1, 14.7, 39.5, 0x20, False, "overload"),
-    ]
-    st_ = roundtrip(
-        m.robot_status(
+    servos = (
+        ServoReport("wheel_1", 1, 0.5, 2.0, 0.3, 14.8, 41.0, 0, True),
+        ServoReport("leg_1", 5, 1.57, 0.0, 0.1, 14.7, 39.5, 0x20, False, "overload"),
+    )
+    report = StatusReport(
             1.0,
             "estop",
             estop=True,
             port_transit=True,
             pose_source="odometry",
-            faults=["leg_1: overload"],
+            faults=("leg_1: overload",),
             battery_v=14.2,
             gsi=0.2357,
             support_margin_m=0.08,
@@ -161,8 +161,8 @@ def test_servo_and_robot_status():
             servos=servos,
             loop_hz=99.8,
             loop_jitter_ms=0.4,
-        )
     )
+    st_ = roundtrip(report.to_msg())
     assert (st_.mode, st_.estop, st_.port_transit, st_.pose_source) == ("estop", True, True, "odometry")
     assert st_.faults == ["leg_1: overload"]
     assert (st_.battery_v, st_.gsi, st_.support_margin_m, st_.footprint_width_m) == (14.2, 0.2357, 0.08, 0.4865)
@@ -172,10 +172,23 @@ def test_servo_and_robot_status():
     assert (s0.name, s0.id, s0.position, s0.velocity, s0.torque_on, s0.fault) == ("wheel_1", 1, 0.5, 2.0, True, "")
     assert (s0.current_a, s0.voltage_v, s0.temperature_c) == (0.3, 14.8, 41.0)
     assert (s1.name, s1.id, s1.hardware_error, s1.torque_on, s1.fault) == ("leg_1", 5, 0x20, False, "overload")
-    empty = roundtrip(m.robot_status(0.0, "idle"))
+    assert StatusReport.from_msg(st_) == report
+    empty = roundtrip(StatusReport(0.0, "idle").to_msg())
     assert empty.servos == [] and empty.faults == []
     with pytest.raises(WireError, match="uint8"):
-        m.servo_status("pan", 300)
+        ServoReport("pan", 300).to_msg()
+    saturated = roundtrip(StatusReport(0.0, "idle", outcome_repeats=2**40).to_msg())
+    assert saturated.outcome_repeats == 2**32 - 1
+
+
+def test_status_report_fields_are_the_message_definitions():
+    """The one field list (wire/status.py) is the .msg files' list, in their order."""
+    from dataclasses import fields
+
+    robot = [f.name for f in fields(m.msg_class(m.ROBOT_STATUS)) if f.name not in ("header", "__msgtype__")]
+    servo = [f.name for f in fields(m.msg_class(m.SERVO_STATUS)) if f.name != "__msgtype__"]
+    assert [f.name for f in fields(StatusReport)] == ["stamp", *robot]
+    assert [f.name for f in fields(ServoReport)] == servo
 
 
 def test_scan_and_mode_commands():
@@ -246,7 +259,7 @@ SAMPLES = {
     "tf2_msgs/msg/TFMessage": lambda: m.tf_message([m.transform_stamped(0.0, "odom", "base_link")]),
     "std_msgs/msg/String": lambda: m.string_msg("<robot/>"),
     "geometry_msgs/msg/PoseStamped": lambda: m.pose_stamped(0.0, "odom", 1.0, 2.0),
-    m.ROBOT_STATUS: lambda: m.robot_status(0.0, "idle", faults=["x"], servos=[m.servo_status("pan", 7)]),
+    m.ROBOT_STATUS: lambda: StatusReport(0.0, "idle", faults=("x",), servos=(ServoReport("pan", 7),)).to_msg(),
     m.GAMMA_COUNTS: lambda: m.gamma_counts(0.0, 5, 0.1, 0.1, 50.0, m.pose(), 30.0),
     m.MODE_COMMAND: lambda: m.mode_command("odometry", 0, True),
 }

@@ -13,6 +13,7 @@ import pytest
 
 from robot_agent.wire import messages as m
 from robot_agent.wire.messages import WireError
+from robot_agent.wire.status import StatusReport
 from robot_agent.wire.session import (
     DEFAULT_ENDPOINT,
     Bus,
@@ -281,7 +282,7 @@ def test_latched_robot_description(pair):
     robot.publish("robot_description", m.string_msg("<robot/>"))  # publish updates it too
     assert operator.get_latched("robot_description", timeout=3.0).data == "<robot/>"
     with pytest.raises(WireError, match="not latched"):
-        robot.declare_latched("status", m.robot_status(0.0, "idle"))
+        robot.declare_latched("status", StatusReport(0.0, "idle").to_msg())
 
 
 def test_get_latched_without_answer_is_none(pair):
@@ -374,7 +375,7 @@ def test_commands_and_status_cross(pair):
         assert operator.wait_matched(name, 3.0)
         operator.publish(name, msg)
     assert robot.wait_matched("status", 3.0)
-    robot.publish("status", m.robot_status(1.0, "idle", last_command="cmd_goal", last_outcome="accepted", outcome_seq=5))
+    robot.publish("status", StatusReport(1.0, "idle", last_command="cmd_goal", last_outcome="accepted", outcome_seq=5).to_msg())
     assert _wait(lambda: len(got) == 6)
     assert m.joint_positions(got["cmd_arm"]) == {"arm_lift": 0.5, "pan": 0.0, "tilt": -0.2}
     assert got["cmd_mode"].pose_source == "odometry" and got["cmd_mode"].port_transit == 1

@@ -5,7 +5,7 @@ Readings
     and the detector pose in odom (position, boresight = the pose's +x). :class:`GammaLayer` keeps
     the last ``capacity`` of them in ring buffers and gives them back as arrays.
 
-The model (robot_agent.sim.gamma, the simulator's own equations)
+The model (robot_agent.model.detector, the simulator's own equations)
     For a source of activity A (Bq) at s, reading i of live time t_i expects
 
         mu_i = (A g_i(s) + b) t_i,     g_i(s) = response(p_i, b_i, s, 1 Bq)   (counts/s per Bq)
@@ -67,38 +67,13 @@ from typing import Any
 import numpy as np
 
 from robot_agent.description import RobotDescription
-from robot_agent.sim.gamma import DetectorParams, response
+from robot_agent.model.detector import DetectorParams, GammaReading, response
 
 CHI2_3DOF_95 = 7.814727903251178  # chi2.ppf(0.95, 3)
 
 
 # ---------------------------------------------------------------------------------------------
 # Readings
-
-
-@dataclass(frozen=True, slots=True)
-class GammaReading:
-    """One counting interval: counts in interval_s, live_time_s of it, detector pose in odom."""
-
-    stamp: float
-    counts: int
-    live_time_s: float
-    interval_s: float
-    position: np.ndarray  # (3,)
-    boresight: np.ndarray  # (3,) unit vector
-
-    @classmethod
-    def from_message(cls, msg: Any) -> GammaReading:
-        """From a decoded mirrax_msgs/GammaCounts (its detector_pose's +x is the boresight)."""
-        from robot_agent.model.frames import rotation_from_quaternion
-        from robot_agent.wire.messages import header_stamp_s
-
-        p, q = msg.detector_pose.position, msg.detector_pose.orientation
-        r = rotation_from_quaternion(np.array([q.x, q.y, q.z, q.w]))
-        return cls(
-            header_stamp_s(msg), int(msg.counts), float(msg.live_time_s), float(msg.interval_s),
-            np.array([p.x, p.y, p.z], dtype=float), r[:, 0].copy(),
-        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -358,7 +333,7 @@ class SourceEstimator:
     def rates_per_bq(self, a: GammaArrays, candidates: np.ndarray) -> np.ndarray:
         """(M, N) g: counts/s per Bq at each reading from a source at each candidate.
 
-        One call of robot_agent.sim.gamma.response for a block of pairs: the model depends only
+        One call of robot_agent.model.detector.response for a block of pairs: the model depends only
         on the detector's position relative to the source, so the pairs go in as relative
         positions with the source at the origin."""
         c = np.asarray(candidates, dtype=float).reshape(-1, 3)

@@ -30,14 +30,10 @@ import numpy as np
 
 from robot_agent.description import RobotDescription
 from robot_agent.model import frames
+from robot_agent.model.frames import wrap_angle
 
 JOINT_FIELDS = ("leg_1", "leg_2", "arm_lift", "pan", "tilt")
 SENSOR_FRAMES = ("base_link", "lidar_front", "lidar_top", "pan_tilt", "gamma")
-
-
-def wrap_angle(a: float) -> float:
-    """a in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class _Series:

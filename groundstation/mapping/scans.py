@@ -2,7 +2,7 @@
 
 Beam i points at a_i = angle_min + i * angle_increment about the sensor's +z, counter-clockwise
 from +x, i.e. along (cos a_i, sin a_i, 0) in the sensor frame (sensor_msgs/LaserScan and
-robot_agent/sim/lidar.py). REP 117: +inf (no return / too far) and -inf (too near) and NaN are not
+robot_agent.model.frames.beam_directions). REP 117: +inf (no return / too far) and -inf (too near) and NaN are not
 points; only finite ranges are. Optional range_min / range_max also drop finite values outside
 [range_min, range_max] (a real sensor's out-of-spec values; the agent never sends any).
 
@@ -12,21 +12,14 @@ under the pose's rate of change when the robot stops to sweep (stop, sweep, move
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from robot_agent.model.frames import beam_directions
+
 if TYPE_CHECKING:
     from groundstation.mapping.poses import PoseBuffer
-
-
-@lru_cache(maxsize=16)
-def _directions(n: int, angle_min: float, angle_increment: float) -> np.ndarray:
-    a = angle_min + angle_increment * np.arange(n, dtype=np.float64)
-    d = np.column_stack((np.cos(a), np.sin(a), np.zeros(n)))
-    d.setflags(write=False)
-    return d
 
 
 def scan_points(
@@ -48,7 +41,7 @@ def scan_points(
         ok &= r >= range_min
     if range_max is not None:
         ok &= r <= range_max
-    d = _directions(r.size, float(angle_min), float(angle_increment))
+    d = beam_directions(r.size, float(angle_min), float(angle_increment))
     if ok.all():
         local = d * r[:, None]
     else:

@@ -51,6 +51,7 @@ from robot_agent.servos.bus import GoalError, ServoBus, ServoState
 from robot_agent.wire import messages as m
 from robot_agent.wire.keys import TOPICS
 from robot_agent.wire.session import Bus, Mailbox, Received, decode_sample
+from robot_agent.wire.status import ServoReport, StatusReport
 
 log = logging.getLogger("mirrax.agent")
 
@@ -662,7 +663,7 @@ class Agent:
 
     def _publish_gamma(self, now: float, j: frames.JointPositions) -> None:
         spec = self.desc.sensors.gamma
-        reading = self.sim.gamma_reading(j, 1.0 / spec.rate_hz)
+        reading = self.sim.gamma_reading(j, 1.0 / spec.rate_hz, now)
         # Placed with the published pose (the map's frame), not the hidden truth.
         t = frames.base_in_odom(self.desc, *self.x[:3]) @ frames.gamma_in_base(self.desc, *self.arm)
         q = frames.quaternion_xyzw(t[:3, :3])
@@ -700,17 +701,16 @@ class Agent:
         volts = [s.voltage for s in self.states.values() if s.fresh and s.voltage > 0]
         gsi, margin, width = self._geometry_figures()
         hz, jitter = self.loop_figures()
-        servos = [
-            m.servo_status(s.name, s.id, s.position, s.velocity, s.current, s.voltage, s.temperature,
-                           int(s.hardware_error), s.torque, "" if s.fault.value == "ok" else s.fault.value)
+        servos = tuple(
+            ServoReport(s.name, s.id, s.position, s.velocity, s.current, s.voltage, s.temperature,
+                        int(s.hardware_error), s.torque, "" if s.fault.value == "ok" else s.fault.value)
             for s in self.states.values()
-        ]
-        return m.robot_status(
+        )
+        return StatusReport(
             now, mode.value, estop=self.supervisor.estop_latched, port_transit=self.supervisor.port_transit,
-            pose_source=self.pose_source, faults=faults, battery_v=float(np.mean(volts)) if volts else 0.0,
+            pose_source=self.pose_source, faults=tuple(faults), battery_v=float(np.mean(volts)) if volts else 0.0,
             gsi=gsi, support_margin_m=margin, footprint_width_m=width, last_command=self.outcome.command,
             last_outcome=self.outcome.text, outcome_seq=self.outcome_seq, outcome_repeats=self.outcome_repeats,
-            servos=servos, loop_hz=hz,
-            loop_jitter_ms=jitter,
-        )
+            servos=servos, loop_hz=hz, loop_jitter_ms=jitter,
+        ).to_msg()
 

@@ -9,12 +9,12 @@ collisions included). The sensors sample the world from the true pose, as real o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from robot_agent.description import RobotDescription
 from robot_agent.model import frames
+from robot_agent.model.detector import GammaReading
 from robot_agent.servos.bus import ServoBus, ServoState
 from robot_agent.servos.sim import SimServoBus
 from robot_agent.sim.body import SimulatedBody, SlipModel
@@ -46,15 +46,6 @@ class SimArmLift:
         move = max(-self.rate * dt, min(self.rate * dt, err))
         self.position += move
         self.velocity = move / dt if dt > 0 else 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class GammaReading:
-    counts: int
-    interval_s: float
-    live_time_s: float
-    position: np.ndarray  # detector, F_I
-    boresight: np.ndarray  # unit, F_I
 
 
 class SimulatedMirrax:
@@ -113,7 +104,8 @@ class SimulatedMirrax:
         t = frames.top_lidar_in_base(self.desc, joints.arm_lift, joints.pan, joints.tilt)
         return self.lidar_top.scan(self._in_world(t))
 
-    def gamma_reading(self, joints: frames.JointPositions, dt: float) -> GammaReading:
+    def gamma_reading(self, joints: frames.JointPositions, dt: float, stamp: float) -> GammaReading:
+        """Counts over the last dt seconds, with the detector's true pose (world frame)."""
         t = self._in_world(frames.gamma_in_base(self.desc, joints.arm_lift, joints.pan, joints.tilt))
         counts, live = self.gamma.sample(t[:3, 3], t[:3, 0], dt, self.rng)
-        return GammaReading(counts, dt, live, t[:3, 3].copy(), t[:3, 0].copy())
+        return GammaReading(stamp, counts, live, dt, t[:3, 3].copy(), t[:3, 0].copy())

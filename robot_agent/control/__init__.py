@@ -14,7 +14,6 @@ from robot_agent.control.feedback import (
     feedback_velocity,
     scale_to_limits,
     teleop_reference,
-    wrap_angle,
 )
 from robot_agent.control.step import control_step
 from robot_agent.control.supervisor import (
@@ -23,7 +22,6 @@ from robot_agent.control.supervisor import (
     Supervisor,
     SupervisorConfig,
     SupervisorOutput,
-    in_straight_line,
 )
 from robot_agent.control.trajectory import (
     ScalingHistory,
@@ -48,9 +46,7 @@ __all__ = [
     "TrajectoryError",
     "control_step",
     "feedback_velocity",
-    "in_straight_line",
     "plan_trajectory",
     "scale_to_limits",
     "teleop_reference",
-    "wrap_angle",
 ]

@@ -20,16 +20,10 @@ import numpy as np
 
 from robot_agent.control.actuation import ActuationModel
 from robot_agent.description import RobotDescription
+from robot_agent.model.frames import wrap_angle
 from robot_agent.model.kinematics import N_INPUT, N_STATE, Frame
 
-TAU = 2.0 * math.pi
 THETA = 2  # index of theta in x
-
-
-def wrap_angle(angle: float) -> float:
-    """The angle in (-pi, pi], so a heading error turns the robot the short way."""
-    wrapped = math.remainder(angle, TAU)  # in [-pi, pi]
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 def _one_line(values: Sequence[float]) -> str:

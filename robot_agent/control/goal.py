@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_agent.control.feedback import wrap_angle
+from robot_agent.model.frames import wrap_angle
 from robot_agent.control.trajectory import Trajectory, TrajectoryConfig, plan_trajectory
 
 # After the trajectory ends, hold the goal until within these (m, rad) or this long (s).

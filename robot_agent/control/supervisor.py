@@ -27,10 +27,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from robot_agent.description import RobotDescription
+from robot_agent.model.geometry import in_straight_line
 
-# The straight-line configuration, from the frame conventions (SPEC.md section 1): both legs
-# along the body axis, leg 1 pointing back and leg 2 forward.
-STRAIGHT_LINE = (math.pi / 2, -math.pi / 2)
 ARM_JOINTS = ("arm_lift", "pan", "tilt")
 ZERO_TWIST = (0.0, 0.0, 0.0)
 ACCEPTED = "accepted"
@@ -103,11 +101,6 @@ class SupervisorOutput:
     stationary: bool
     watchdog_fired: bool
     port_transit: bool
-
-
-def in_straight_line(phi1: float, phi2: float, guard: float) -> bool:
-    """Both legs within ``guard`` (rad, inclusive) of the straight line (+90, -90) deg."""
-    return abs(phi1 - STRAIGHT_LINE[0]) <= guard and abs(phi2 - STRAIGHT_LINE[1]) <= guard
 
 
 def _deg(value: float) -> str:

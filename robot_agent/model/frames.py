@@ -16,10 +16,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from robot_agent.description import RobotDescription
+
+
+def wrap_angle(angle: float) -> float:
+    """The angle in (-pi, pi], so a heading error turns the robot the short way."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)  # in [-pi, pi]
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def beam_angles(n: int, angle_min: float, angle_increment: float) -> np.ndarray:
+    """Angle (rad) of each of a planar LiDAR's n beams: a_i = angle_min + i * angle_increment."""
+    return angle_min + angle_increment * np.arange(n, dtype=np.float64)
+
+
+@lru_cache(maxsize=16)
+def beam_directions(n: int, angle_min: float, angle_increment: float) -> np.ndarray:
+    """(n, 3) unit directions of the beams in the scan frame: beam i along (cos a_i, sin a_i, 0),
+    counter-clockwise about +z from +x (sensor_msgs/LaserScan). Cached, so read-only."""
+    a = beam_angles(n, angle_min, angle_increment)
+    d = np.column_stack((np.cos(a), np.sin(a), np.zeros(n)))
+    d.setflags(write=False)
+    return d
 
 
 def rot_x(a: float) -> np.ndarray:

@@ -16,6 +16,16 @@ from robot_agent.description import RobotDescription
 from robot_agent.model.kinematics import LEG_OF_WHEEL, KinematicParams, leg_direction, wheel_positions
 
 
+# The straight-line configuration, from the frame conventions (SPEC.md section 1): both legs
+# along the body axis, leg 1 pointing back and leg 2 forward.
+STRAIGHT_LINE = (math.pi / 2, -math.pi / 2)
+
+
+def in_straight_line(phi1: float, phi2: float, guard: float) -> bool:
+    """Both legs within ``guard`` (rad, inclusive) of the straight line (+90, -90) deg."""
+    return abs(phi1 - STRAIGHT_LINE[0]) <= guard and abs(phi2 - STRAIGHT_LINE[1]) <= guard
+
+
 @dataclass(frozen=True, slots=True)
 class Rect:
     """An oriented rectangle in the plane: centre, unit direction of its length, length, width."""

@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from robot_agent.description import Lidar
+from robot_agent.model import frames
 from robot_agent.sim.raycast import Raycaster
 
 NO_RETURN = math.inf  # REP 117: out of range (too far) or nothing returned
@@ -70,8 +71,8 @@ class LidarModel:
         self.angle_increment = spec.angle_increment
         self.range_min = spec.range_m.lo
         self.range_max = spec.range_m.hi
-        self.angles = self.angle_min + self.angle_increment * np.arange(spec.beams)
-        self.local_directions = np.column_stack([np.cos(self.angles), np.sin(self.angles), np.zeros(spec.beams)])
+        self.angles = frames.beam_angles(spec.beams, self.angle_min, self.angle_increment)
+        self.local_directions = frames.beam_directions(spec.beams, self.angle_min, self.angle_increment)
         self.scan_time = 1.0 / spec.rate_hz
 
     @property

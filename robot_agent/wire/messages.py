@@ -28,7 +28,11 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
-MSG_DIR = Path(__file__).resolve().parents[2] / "assets" / "msg"
+from robot_agent.description import ASSETS_DIR
+from robot_agent.model.detector import GammaReading
+from robot_agent.model.frames import beam_angles, beam_directions, rotation_from_quaternion
+
+MSG_DIR = ASSETS_DIR / "msg"
 CUSTOM_PACKAGE = "mirrax_msgs"
 
 # Types that the bus carries (SPEC section 7 and the key table in keys.py). msg_definitions()
@@ -402,15 +406,15 @@ def laser_scan(
 
 def laser_scan_angles(msg: Any) -> np.ndarray:
     """Beam angles (rad) of a LaserScan, one per range."""
-    return msg.angle_min + msg.angle_increment * np.arange(len(msg.ranges), dtype=np.float64)
+    return beam_angles(len(msg.ranges), msg.angle_min, msg.angle_increment)
 
 
 def laser_scan_points(msg: Any) -> np.ndarray:
     """(N, 2) points in the scan frame of the valid returns (range_min <= r <= range_max)."""
     r = np.asarray(msg.ranges, dtype=np.float64)
-    a = laser_scan_angles(msg)
     ok = np.isfinite(r) & (r >= msg.range_min) & (r <= msg.range_max)
-    return np.column_stack((r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])))
+    d = beam_directions(r.size, float(msg.angle_min), float(msg.angle_increment))
+    return d[ok, :2] * r[ok, None]
 
 
 def transform_stamped(
@@ -467,76 +471,14 @@ def gamma_counts(
     )
 
 
-def servo_status(
-    name: str,
-    id: int,  # noqa: A002 - the field's name
-    position: float = 0.0,
-    velocity: float = 0.0,
-    current_a: float = 0.0,
-    voltage_v: float = 0.0,
-    temperature_c: float = 0.0,
-    hardware_error: int = 0,
-    torque_on: bool = False,
-    fault: str = "",
-) -> Any:
-    for what, value in (("id", id), ("hardware_error", hardware_error)):
-        if not 0 <= value <= 255:
-            raise WireError(f"{SERVO_STATUS}: {what} {value} does not fit uint8")
-    return msg_class(SERVO_STATUS)(
-        name=str(name),
-        id=int(id),
-        position=float(position),
-        velocity=float(velocity),
-        current_a=float(current_a),
-        voltage_v=float(voltage_v),
-        temperature_c=float(temperature_c),
-        hardware_error=int(hardware_error),
-        torque_on=bool(torque_on),
-        fault=str(fault),
-    )
-
-
-def robot_status(
-    stamp_s: float,
-    mode: str,
-    *,
-    estop: bool = False,
-    port_transit: bool = False,
-    pose_source: str = "",
-    faults: Iterable[str] = (),
-    battery_v: float = 0.0,
-    gsi: float = 0.0,
-    support_margin_m: float = 0.0,
-    footprint_width_m: float = 0.0,
-    last_command: str = "",
-    last_outcome: str = "",
-    outcome_seq: int = 0,
-    outcome_repeats: int = 0,
-    servos: Iterable[Any] = (),
-    loop_hz: float = 0.0,
-    loop_jitter_ms: float = 0.0,
-    frame_id: str = "",
-) -> Any:
-    if not 0 <= outcome_seq < 2**32:
-        raise WireError(f"{ROBOT_STATUS}: outcome_seq {outcome_seq} does not fit uint32")
-    return msg_class(ROBOT_STATUS)(
-        header=make_header(stamp_s, frame_id),
-        mode=str(mode),
-        estop=bool(estop),
-        port_transit=bool(port_transit),
-        pose_source=str(pose_source),
-        faults=[str(f) for f in faults],
-        battery_v=float(battery_v),
-        gsi=float(gsi),
-        support_margin_m=float(support_margin_m),
-        footprint_width_m=float(footprint_width_m),
-        last_command=str(last_command),
-        last_outcome=str(last_outcome),
-        outcome_seq=int(outcome_seq),
-        outcome_repeats=min(int(outcome_repeats), 2**32 - 1),
-        servos=list(servos),
-        loop_hz=float(loop_hz),
-        loop_jitter_ms=float(loop_jitter_ms),
+def read_gamma_counts(msg: Any) -> GammaReading:
+    """A decoded mirrax_msgs/GammaCounts as the detector model's reading (the pose's +x is the
+    boresight)."""
+    p, q = msg.detector_pose.position, msg.detector_pose.orientation
+    r = rotation_from_quaternion(np.array([q.x, q.y, q.z, q.w]))
+    return GammaReading(
+        header_stamp_s(msg), int(msg.counts), float(msg.live_time_s), float(msg.interval_s),
+        np.array([p.x, p.y, p.z], dtype=float), r[:, 0].copy(),
     )
 
 

@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from robot_agent.commands import CommandError
+from mirrax.commands import CommandError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot_agent.commands.station import map_config, wait_for_signal
+    from mirrax.commands.station import map_config, wait_for_signal
     from robot_agent.description import DescriptionError, load_description
 
     if not 0 <= args.port <= 65535:

@@ -10,7 +10,7 @@ import threading
 import time
 from pathlib import Path
 
-from robot_agent.commands import CommandError
+from mirrax.commands import CommandError
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
-    from robot_agent.commands import CommandError
+    from mirrax.commands import CommandError
     from robot_agent.servos.emulator import BAUD_CODES, BusEmulator, EmulatorError, WatchdogTrip, parse_ids
 
     try:
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: th
 
 def main(argv: list[str] | None = None) -> int:
     """Run this one subcommand without the rest of the ``mirrax`` CLI (used by the benchmark)."""
-    from robot_agent.commands import CommandError
+    from mirrax.commands import CommandError
 
     parser = argparse.ArgumentParser(prog="mirrax")
     sub = parser.add_subparsers(dest="command", required=True)

@@ -1,4 +1,4 @@
-"""A simulated mission recorded straight to MCAP, faster than real time (tests, benchmarks, demos).
+"""Test fixture: a simulated mission recorded straight to MCAP, faster than real time (tests, benchmarks).
 
 The agent runs in lockstep on a simulated clock; what it publishes is encoded and written as the
 recorder would have received it over Zenoh (log time = the message's stamp). The mission is the

@@ -9,8 +9,8 @@ import threading
 import time
 from pathlib import Path
 
-from robot_agent.commands import CommandError
-from robot_agent.commands.agent import add_zenoh_arguments, zenoh_options
+from mirrax.commands import CommandError
+from mirrax.commands.agent import add_zenoh_arguments, zenoh_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -8,8 +8,8 @@ import signal
 import threading
 from pathlib import Path
 
-from robot_agent.commands import CommandError
-from robot_agent.commands.agent import add_zenoh_arguments, zenoh_options
+from mirrax.commands import CommandError
+from mirrax.commands.agent import add_zenoh_arguments, zenoh_options
 
 
 def add_web_arguments(p: argparse.ArgumentParser) -> None:

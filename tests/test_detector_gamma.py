@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from robot_agent.sim.gamma import (
+from robot_agent.model.detector import (
     CS137_GAMMA_YIELD,
     DetectorParams,
-    GammaModel,
     angular_response,
     recorded_rate,
     response,
 )
+from robot_agent.sim.gamma import GammaModel
 from robot_agent.sim.raycast import Raycaster
 from robot_agent.sim.world import Solid, Source, StartPose, World, load_world, robot_collision_band
 from robot_agent.sim.world_builder import box

@@ -1,4 +1,4 @@
-"""Subcommands of ``mirrax``: one module each, registered by robot_agent.cli."""
+"""Subcommands of ``mirrax``: one module each, registered by mirrax.cli."""
 
 
 class CommandError(Exception):

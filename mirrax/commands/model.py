@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from robot_agent.commands import CommandError
+from mirrax.commands import CommandError
 from robot_agent.description import DescriptionError, load_description
 from robot_agent.model.report import ConfigurationError, ModelReport, model_report
 

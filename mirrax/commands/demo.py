@@ -13,8 +13,8 @@ import socket
 import sys
 from pathlib import Path
 
-from robot_agent.commands import CommandError
-from robot_agent.commands.station import add_web_arguments, start_station, stop_station, wait_for_signal
+from mirrax.commands import CommandError
+from mirrax.commands.station import add_web_arguments, start_station, stop_station, wait_for_signal
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def _port_free(port: int) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot_agent.commands.agent import build_agent
+    from mirrax.commands.agent import build_agent
     from robot_agent.wire.session import Bus, SessionError, ZenohOptions, free_tcp_port
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,

@@ -11,19 +11,19 @@ import argparse
 import importlib
 import sys
 
-from robot_agent.commands import CommandError
+from mirrax.commands import CommandError
 
 # Subcommand modules, in the order ``mirrax --help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
-    "robot_agent.commands.model",
-    "robot_agent.commands.analyze",
-    "robot_agent.commands.agent",
-    "robot_agent.commands.servo_emulator",
-    "robot_agent.commands.station",
-    "robot_agent.commands.demo",
-    "robot_agent.commands.record",
-    "robot_agent.commands.review",
-    "robot_agent.commands.export",
+    "mirrax.commands.model",
+    "mirrax.commands.analyze",
+    "mirrax.commands.agent",
+    "mirrax.commands.servo_emulator",
+    "mirrax.commands.station",
+    "mirrax.commands.demo",
+    "mirrax.commands.record",
+    "mirrax.commands.review",
+    "mirrax.commands.export",
 )
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from robot_agent.commands import CommandError
+from mirrax.commands import CommandError
 from robot_agent.description import DescriptionError, load_description
 
 
