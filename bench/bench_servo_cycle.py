@@ -27,9 +27,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from robot_agent.description import load_description  # noqa: E402
-from robot_agent.servos.dynamixel import DynamixelBus  # noqa: E402
-from robot_agent.servos.emulator import BusEmulator  # noqa: E402
-from robot_agent.servos.protocol import wire_time_s  # noqa: E402
+from robot_agent.servos.dynamixel import BusEmulator, DynamixelBus  # noqa: E402
+from robot_agent.servos.dynamixel.protocol import wire_time_s  # noqa: E402
 
 WARMUP = 200
 
@@ -55,7 +54,7 @@ def main(argv: list[str]) -> int:
             emu = BusEmulator(desc, link=link).start()
         else:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "robot_agent.commands.servo_emulator", "--link", str(link)],
+                [sys.executable, "-m", "mirrax.commands.servo_emulator", "--link", str(link)],
                 cwd=REPO, stdout=subprocess.PIPE, text=True,
             )
             assert proc.stdout is not None
@@ -97,10 +96,14 @@ def main(argv: list[str]) -> int:
     where = "an in-process thread" if inprocess else "a separate process"
     print(f"servo cycle: read all + write all, {n_servos} servos, {cycles} cycles, emulator as {where}, over a pty")
     print(f"  pty time   median {med * 1e3:.3f} ms   p99 {p99 * 1e3:.3f} ms   max {worst * 1e3:.3f} ms")
-    print(f"  of the {period_s * 1e3:g} ms control period ({desc.control.rate_hz:g} Hz): median {med / period_s:.1%}, p99 {p99 / period_s:.1%}")
-    print(f"  bytes per cycle: {tx:.0f} sent + {rx:.0f} received = {tx + rx:.0f} (3 packets out, {n_servos} status packets back)")
-    print(f"  wire time at {baud} baud (8N1, return delay 0): {wire * 1e3:.3f} ms = {wire / period_s:.1%} of the period")
-    print(f"  retries {health.counters['retries']}, CRC errors {health.counters['crc_errors']}, timeouts {health.counters['timeouts']}")
+    print(f"  of the {period_s * 1e3:g} ms control period ({desc.control.rate_hz:g} Hz): "
+          f"median {med / period_s:.1%}, p99 {p99 / period_s:.1%}")
+    print(f"  bytes per cycle: {tx:.0f} sent + {rx:.0f} received = {tx + rx:.0f} "
+          f"(3 packets out, {n_servos} status packets back)")
+    print(f"  wire time at {baud} baud (8N1, return delay 0): {wire * 1e3:.3f} ms "
+          f"= {wire / period_s:.1%} of the period")
+    c = health.counters
+    print(f"  retries {c['retries']}, CRC errors {c['crc_errors']}, timeouts {c['timeouts']}")
     return 0
 
 

@@ -32,9 +32,9 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from robot_agent.description import RobotDescription, load_description  # noqa: E402
-from robot_agent.servos.dynamixel import WATCHDOG_CHECK_INTERVAL_S, DynamixelBus  # noqa: E402
-from robot_agent.servos.emulator import BusEmulator  # noqa: E402
-from robot_agent.servos.protocol import wire_time_s  # noqa: E402
+from robot_agent.servos.dynamixel import BusEmulator, DynamixelBus  # noqa: E402
+from robot_agent.servos.dynamixel.driver import WATCHDOG_CHECK_INTERVAL_S  # noqa: E402
+from robot_agent.servos.dynamixel.protocol import wire_time_s  # noqa: E402
 from robot_agent.wire import messages as m  # noqa: E402
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port  # noqa: E402
 
@@ -58,7 +58,7 @@ def kill_run(desc: RobotDescription, emu: BusEmulator) -> tuple[list[float], flo
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     ns = f"bench_watchdog_{secrets.token_hex(4)}"
     agent = subprocess.Popen(
-        [sys.executable, "-m", "robot_agent.cli", "agent", "--sim", "--servos", f"dynamixel:{emu.path}",
+        [sys.executable, "-m", "mirrax.cli", "agent", "--sim", "--servos", f"dynamixel:{emu.path}",
          "--listen", endpoint, "--ns", ns],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
@@ -132,28 +132,31 @@ def main(argv: list[str]) -> int:
     runs = int(argv[0]) if argv else 5
     desc = load_description()
     armed_ms = desc.control.watchdog_s * 1000
-    with tempfile.TemporaryDirectory(prefix="mirrax-bench-") as tmp:
-        with BusEmulator(desc, link=Path(tmp) / "servos") as emu:
-            trips: list[float] = []
-            zeros: list[float] = []
-            for _ in range(runs):
-                to_trip, to_zero = kill_run(desc, emu)
-                trips += to_trip
-                zeros.append(to_zero)
-            rate, checks, per_check, elapsed = check_bytes(desc, emu, seconds)
+    with (
+        tempfile.TemporaryDirectory(prefix="mirrax-bench-") as tmp,
+        BusEmulator(desc, link=Path(tmp) / "servos") as emu,
+    ):
+        trips: list[float] = []
+        zeros: list[float] = []
+        for _ in range(runs):
+            to_trip, to_zero = kill_run(desc, emu)
+            trips += to_trip
+            zeros.append(to_zero)
+        rate, checks, per_check, elapsed = check_bytes(desc, emu, seconds)
 
     ms = [1000 * t for t in trips]
     print(f"servo bus watchdog: {runs} runs of SIGKILL to a real agent process driving at {SPEED} m/s "
           f"(watchdog armed at {armed_ms:.0f} ms, emulator in this process)")
-    print(f"  kill -> trip, per wheel servo ({len(ms)}):     median {statistics.median(ms):.1f} ms   max {max(ms):.1f} ms"
+    print(f"  kill -> trip, per wheel servo ({len(ms)}):     median {statistics.median(ms):.1f} ms"
+          f"   max {max(ms):.1f} ms"
           f"   (min {min(ms):.1f} ms: the agent's last packet came up to a tick before the kill)")
     zs = [1000 * z for z in zeros]
     print(f"  kill -> every wheel at Present Velocity 0: median {statistics.median(zs):.1f} ms   max {max(zs):.1f} ms"
           f"   (from the emulator's motion model, polled every {POLL_S * 1000:g} ms without a packet)")
     wire_ms = 1000 * wire_time_s(round(rate), desc.servos.baud)
-    print(f"  watchdog checks while running: {checks} in {elapsed:.1f} s (about 1 per {WATCHDOG_CHECK_INTERVAL_S:g} s), "
-          f"{per_check} bytes each: {rate:.0f} extra bytes/s = {wire_ms:.2f} ms of wire per s at {desc.servos.baud} baud "
-          f"({100 * wire_ms / 1000:.3f}% of the bus)")
+    print(f"  watchdog checks while running: {checks} in {elapsed:.1f} s "
+          f"(about 1 per {WATCHDOG_CHECK_INTERVAL_S:g} s), {per_check} bytes each: {rate:.0f} extra bytes/s "
+          f"= {wire_ms:.2f} ms of wire per s at {desc.servos.baud} baud ({100 * wire_ms / 1000:.3f}% of the bus)")
     return 0
 
 

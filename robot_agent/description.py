@@ -155,7 +155,7 @@ class ServoJoint(_Model):
 
 
 class Servos(_Model):
-    model: str
+    model: str  # selects the control table (robot_agent/servos/dynamixel/), checked against model_number
     model_number: int
     protocol: Literal[2.0]
     baud: Annotated[int, Field(gt=0)]
@@ -165,7 +165,6 @@ class Servos(_Model):
     voltage_unit_v: Positive
     max_retries: Annotated[int, Field(ge=0)]
     timeout_ms: Positive
-    control_table: dict[str, tuple[Annotated[int, Field(ge=0)], Literal[1, 2, 4]]]
     joints: tuple[ServoJoint, ...]
 
     @model_validator(mode="after")

@@ -14,7 +14,7 @@ from robot_agent.agent.clock import WallClock
 from robot_agent.agent.loop import Agent
 from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.servos.bus import open_bus
-from robot_agent.servos.emulator import BusEmulator
+from robot_agent.servos.dynamixel import BusEmulator
 from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
 

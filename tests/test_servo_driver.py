@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from waiting import until
 
 from robot_agent.servos import (
     BusStatus,
@@ -18,9 +19,7 @@ from robot_agent.servos import (
     ServoTimeoutError,
     open_bus,
 )
-from robot_agent.servos.dynamixel import DynamixelBus
-from robot_agent.servos.emulator import BusEmulator
-from waiting import until
+from robot_agent.servos.dynamixel import BusEmulator, DynamixelBus
 
 RECONNECT_S = 0.05
 UNIT = 0.229 * 2 * math.pi / 60  # rad/s per velocity unit
@@ -230,7 +229,8 @@ def test_crc_corrupted_reply_is_retried(bus: DynamixelBus, emu: BusEmulator, des
 
 def test_missing_id_times_out_with_a_clear_error(desc, link: Path) -> None:  # noqa: ANN001
     with BusEmulator(desc, ids=range(1, 8), link=link):
-        with pytest.raises(ServoTimeoutError, match=r"servo 'tilt' \(id 8\) did not answer .* within 20 ms \(4 attempts\)"):
+        expected = r"servo 'tilt' \(id 8\) did not answer .* within 20 ms \(4 attempts\)"
+        with pytest.raises(ServoTimeoutError, match=expected):
             DynamixelBus(desc, str(link), strict=True)
         with DynamixelBus(desc, str(link), reconnect_interval_s=10.0) as b:
             h = b.health()

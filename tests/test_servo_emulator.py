@@ -22,10 +22,17 @@ from dynamixel_sdk import (
     PacketHandler,
     PortHandler,
 )
+from waiting import until
 
-from robot_agent.servos.dynamixel import TimedPortHandler
-from robot_agent.servos.emulator import BusEmulator, EmulatorError, control_table, parse_ids
-from robot_agent.servos.protocol import (
+from robot_agent.servos.dynamixel import (
+    BusEmulator,
+    DynamixelBus,
+    EmulatorError,
+    TimedPortHandler,
+    control_table_for,
+    parse_ids,
+)
+from robot_agent.servos.dynamixel.protocol import (
     HardwareError,
     Instruction,
     encode_instruction,
@@ -33,8 +40,7 @@ from robot_agent.servos.protocol import (
     sync_read_params,
     write_params,
 )
-from robot_agent.servos.units import to_signed, to_unsigned
-from waiting import until
+from robot_agent.servos.dynamixel.units import to_signed, to_unsigned
 
 REPO = Path(__file__).resolve().parent.parent
 ACCESS, DATA_RANGE, DATA_LENGTH, CRC_ERROR, INSTRUCTION_ERROR, ALERT = 7, 4, 5, 3, 2, 0x80
@@ -56,7 +62,7 @@ def sdk(emu: BusEmulator, desc) -> Iterator[tuple[PortHandler, PacketHandler]]: 
 
 
 def reg(desc, name: str) -> int:  # noqa: ANN001
-    return desc.servos.control_table[name][0]
+    return control_table_for(desc.servos)[name].address
 
 
 def test_link_points_at_the_pty_and_is_removed(desc, tmp_path: Path) -> None:  # noqa: ANN001
@@ -70,9 +76,19 @@ def test_link_points_at_the_pty_and_is_removed(desc, tmp_path: Path) -> None:  #
         BusEmulator(desc, link=tmp_path / "plain").start()
 
 
-def test_control_table_matches_description(desc) -> None:  # noqa: ANN001
-    table = control_table(desc)
-    for name, (addr, size) in desc.servos.control_table.items():
+# (address, size) from the XM430-W350-T e-manual of every register the driver uses
+DRIVER_REGISTERS = {
+    "model_number": (0, 2), "operating_mode": (11, 1), "homing_offset": (20, 4), "velocity_limit": (44, 4),
+    "torque_enable": (64, 1), "hardware_error_status": (70, 1), "bus_watchdog": (98, 1), "goal_velocity": (104, 4),
+    "goal_position": (116, 4), "moving": (122, 1), "present_current": (126, 2), "present_velocity": (128, 4),
+    "present_position": (132, 4), "present_input_voltage": (144, 2), "present_temperature": (146, 1),
+}
+
+
+def test_control_table_is_one_table_for_driver_and_emulator(desc) -> None:  # noqa: ANN001
+    table = control_table_for(desc.servos)
+    assert BusEmulator(desc).table is table is DynamixelBus(desc, "/nonexistent", connect=False).table
+    for name, (addr, size) in DRIVER_REGISTERS.items():
         assert (table[name].address, table[name].size) == (addr, size)
     assert table["model_number"].initial == 1020
     assert parse_ids("1-3,7") == [1, 2, 3, 7]
@@ -141,7 +157,7 @@ def test_status_errors_access_range_length(emu: BusEmulator, sdk, desc) -> None:
 
 def test_sync_write_and_sync_read(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
     port, ph = sdk
-    gp, size = desc.servos.control_table["goal_position"]
+    gp, size = reg(desc, "goal_position"), control_table_for(desc.servos)["goal_position"].size
     for dxl_id in (5, 6):  # extended position, so negative goals are legal
         assert ph.write1ByteTxRx(port, dxl_id, reg(desc, "operating_mode"), 4) == (COMM_SUCCESS, 0)
     goals = {5: -131073, 6: 1956, 7: 2048, 8: 4095}  # -131073 is FF FF FD FF on the wire
@@ -171,7 +187,7 @@ def test_sync_write_and_sync_read(emu: BusEmulator, sdk, desc) -> None:  # noqa:
 
 def test_sync_write_out_of_range_is_ignored(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
     port, ph = sdk
-    gp, size = desc.servos.control_table["goal_position"]
+    gp, size = reg(desc, "goal_position"), control_table_for(desc.servos)["goal_position"].size
     sw = GroupSyncWrite(port, ph, gp, size)
     sw.addParam(7, list((5000).to_bytes(4, "little")))  # position mode: 0..4095
     sw.addParam(8, list((100).to_bytes(4, "little")))
@@ -302,7 +318,7 @@ def test_wrong_baud_gets_no_reply(desc, tmp_path: Path) -> None:  # noqa: ANN001
 def test_cli_serves_until_sigterm_and_cleans_up(desc, tmp_path: Path) -> None:  # noqa: ANN001
     link = tmp_path / "mirrax-servos"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "robot_agent.commands.servo_emulator", "--link", str(link), "--ids", "1-3"],
+        [sys.executable, "-m", "mirrax.commands.servo_emulator", "--link", str(link), "--ids", "1-3"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
@@ -330,9 +346,9 @@ def test_cli_serves_until_sigterm_and_cleans_up(desc, tmp_path: Path) -> None:  
 
 
 def test_cli_registered_and_bad_input(tmp_path: Path, capsys) -> None:  # noqa: ANN001
-    from robot_agent import cli
+    from mirrax import cli
 
-    assert "robot_agent.commands.servo_emulator" in cli.SUBCOMMANDS
+    assert "mirrax.commands.servo_emulator" in cli.SUBCOMMANDS
     assert cli.main(["servo-emulator", "--link", str(tmp_path / "no" / "such" / "dir")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "is not a directory" in err
@@ -397,7 +413,7 @@ def test_bus_watchdog_stops_a_velocity_servo_and_latches(emu: BusEmulator, patie
     assert ph.read4ByteTxRx(port, 1, gv) == (0, COMM_SUCCESS, 0)
     assert until(lambda: ph.read4ByteTxRx(port, 1, pv)[0] == 0)
     # the goals are read-only: a single write gets a data range error, a sync write is not applied
-    table = control_table(desc)
+    table = control_table_for(desc.servos)
     for name, value in (("goal_velocity", 50), ("goal_position", 100), ("goal_current", 10), ("goal_pwm", 10)):
         r = table[name]
         write = {2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[r.size]

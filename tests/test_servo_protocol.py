@@ -9,7 +9,7 @@ from dynamixel_sdk import GroupBulkRead, GroupSyncRead, GroupSyncWrite, PacketHa
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robot_agent.servos.protocol import (
+from robot_agent.servos.dynamixel.protocol import (
     CRC_TABLE,
     HEADER,
     CorruptPacket,
@@ -32,7 +32,7 @@ from robot_agent.servos.protocol import (
     unstuff,
     wire_time_s,
 )
-from robot_agent.servos.units import JointConversion, ServoUnits, to_signed, to_unsigned
+from robot_agent.servos.dynamixel.units import JointConversion, ServoUnits, to_signed, to_unsigned
 
 SDK = PacketHandler(2.0)
 
@@ -196,7 +196,8 @@ def test_param_builders_match_sdk_groups() -> None:
     gsw.addParam(1, [0x2A, 0, 0, 0])
     gsw.addParam(2, list(int_to_bytes(-42, 4)))
     assert gsw.txPacket() == 0
-    assert port.sent[-1] == encode_instruction(0xFE, Instruction.SYNC_WRITE, sync_write_params(104, 4, {1: int_to_bytes(42, 4), 2: int_to_bytes(-42, 4)}))
+    params = sync_write_params(104, 4, {1: int_to_bytes(42, 4), 2: int_to_bytes(-42, 4)})
+    assert port.sent[-1] == encode_instruction(0xFE, Instruction.SYNC_WRITE, params)
 
     port.is_using = False
     gsr = GroupSyncRead(port, SDK, 126, 21)
@@ -309,4 +310,5 @@ def test_unit_conversions_from_description(desc) -> None:  # noqa: ANN001
     assert u.current_to_amps(-1) == pytest.approx(-0.00269)
     assert u.voltage_to_volts(148) == pytest.approx(14.8)
     # velocity limit that lets the wheel reach its 12.68 rad/s: 12.68 / 3 rad/s at the servo
-    assert wheel.joint_rate_limit_units(desc.wheel_rate_limit) == math.ceil(desc.wheel_rate_limit / 3 / u.rad_s_per_velocity_unit) == 177
+    limit_units = math.ceil(desc.wheel_rate_limit / 3 / u.rad_s_per_velocity_unit)
+    assert wheel.joint_rate_limit_units(desc.wheel_rate_limit) == limit_units == 177

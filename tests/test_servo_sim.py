@@ -21,14 +21,8 @@ from robot_agent.servos import (
     open_bus,
     parse_bus_url,
 )
-from robot_agent.servos.sim import (
-    AMBIENT_TEMPERATURE_C,
-    OVERHEAT_TEMPERATURE_C,
-    SimFault,
-    SimServoBus,
-    approach,
-    relax,
-)
+from robot_agent.servos.dynamixel.servo_model import AMBIENT_TEMPERATURE_C, OVERHEAT_TEMPERATURE_C, approach, relax
+from robot_agent.servos.sim import SimFault, SimServoBus
 
 TAU = 0.05
 

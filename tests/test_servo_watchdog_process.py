@@ -23,9 +23,8 @@ from typing import IO
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
-from robot_agent.servos.dynamixel import TimedPortHandler
-from robot_agent.servos.emulator import WatchdogTrip
-from robot_agent.servos.units import to_signed
+from robot_agent.servos.dynamixel import TimedPortHandler, WatchdogTrip, control_table_for
+from robot_agent.servos.dynamixel.units import to_signed
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
@@ -70,7 +69,7 @@ def wait_for(pred: Callable[[], object], timeout: float, what: str, step: float 
 
 
 def mirrax(*args: str, **kwargs) -> subprocess.Popen:  # noqa: ANN003
-    return subprocess.Popen([sys.executable, "-m", "robot_agent.cli", *args], cwd=REPO, text=True, **kwargs)
+    return subprocess.Popen([sys.executable, "-m", "mirrax.cli", *args], cwd=REPO, text=True, **kwargs)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
@@ -156,15 +155,15 @@ def test_sigkilled_agent_is_stopped_by_the_servos_bus_watchdog(desc, tmp_path: P
         port = TimedPortHandler(str(link), PATIENT_MS)
         assert port.setBaudRate(desc.servos.baud)
         ph = PacketHandler(desc.servos.protocol)
-        ct = desc.servos.control_table
+        ct = control_table_for(desc.servos)
         t_read = time.monotonic()
         for i in WHEEL_IDS:
-            velocity, result, error = ph.read4ByteTxRx(port, i, ct["present_velocity"][0])
+            velocity, result, error = ph.read4ByteTxRx(port, i, ct["present_velocity"].address)
             assert (result, error) == (COMM_SUCCESS, 0)
             assert to_signed(velocity, 4) == 0, f"wheel servo {i} still turning at {t_read - t_kill:.2f} s"
-            watchdog, result, _ = ph.read1ByteTxRx(port, i, ct["bus_watchdog"][0])
+            watchdog, result, _ = ph.read1ByteTxRx(port, i, ct["bus_watchdog"].address)
             assert result == COMM_SUCCESS and to_signed(watchdog, 1) == -1
-            torque, result, _ = ph.read1ByteTxRx(port, i, ct["torque_enable"][0])
+            torque, result, _ = ph.read1ByteTxRx(port, i, ct["torque_enable"].address)
             assert result == COMM_SUCCESS and torque == 1  # stopped and holding, not let go
         print(
             f"\nkill to trip: {min(kill_to_trip.values()) * 1000:.1f} .. {max(kill_to_trip.values()) * 1000:.1f} ms "

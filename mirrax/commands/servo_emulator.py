@@ -53,10 +53,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
     from mirrax.commands import CommandError
-    from robot_agent.servos.emulator import BAUD_CODES, BusEmulator, EmulatorError, WatchdogTrip, parse_ids
+    from robot_agent.servos.dynamixel import (
+        BusEmulator,
+        EmulatorError,
+        WatchdogTrip,
+        control_table_for,
+        parse_ids,
+    )
 
     try:
         desc = load_description(args.description)
+        baud_codes = control_table_for(desc.servos).baud_codes  # bits per second -> Baud Rate value
     except DescriptionError as exc:
         raise CommandError(str(exc)) from None
     try:
@@ -64,8 +71,8 @@ def run(args: argparse.Namespace, ready: threading.Event | None = None, stop: th
     except ValueError as exc:
         raise CommandError(str(exc)) from None
     baud = args.baud or desc.servos.baud
-    if baud not in BAUD_CODES:
-        raise CommandError(f"baud {baud} is not an XM430 rate ({', '.join(map(str, sorted(BAUD_CODES)))})")
+    if baud not in baud_codes:
+        raise CommandError(f"baud {baud} is not an XM430 rate ({', '.join(map(str, sorted(baud_codes)))})")
     link = Path(args.link)
     if not link.parent.is_dir():
         raise CommandError(f"cannot link at {link}: {link.parent} is not a directory")

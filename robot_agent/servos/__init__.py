@@ -1,5 +1,7 @@
-"""Servo I/O: one small interface (:class:`ServoBus`) with a real Dynamixel driver and a
-simulated bus, plus a Protocol 2.0 bus emulator on a pty.
+"""Servo I/O: one small interface (:class:`ServoBus`, in :mod:`.bus`) with two buses behind it,
+the simulated one (:mod:`.sim`) and the real Dynamixel driver; everything that knows the Dynamixel
+device (protocol, units, its control table as data, the driver, a Protocol 2.0 bus emulator on a
+pty) is the :mod:`.dynamixel` subpackage.
 
 >>> from robot_agent.servos import open_bus
 >>> bus = open_bus("sim")
@@ -30,7 +32,7 @@ from robot_agent.servos.bus import (
     open_bus,
     parse_bus_url,
 )
-from robot_agent.servos.protocol import HardwareError
+from robot_agent.servos.dynamixel.protocol import HardwareError
 
 __all__ = [
     "BusHealth",

@@ -5,6 +5,8 @@ reports its health. Goals and states are in joint units: rad and rad/s at the jo
 gearing), A, V, degC. Two implementations: :class:`~robot_agent.servos.dynamixel.DynamixelBus`
 (the real bus, through the vendor SDK) and :class:`~robot_agent.servos.sim.SimServoBus` (in
 process). :func:`open_bus` picks one from a URL: ``sim`` or ``dynamixel:/dev/ttyUSB0[?baud=N]``.
+What every bus does the same way is here: goal validation and clamping, the bus status from the
+servos' faults, and the refusal of torque and reboot commands while the bus is down.
 
 The arm lift is a linear actuator, not a Dynamixel (SPEC section 5): it is not on this bus.
 
@@ -21,24 +23,28 @@ import threading
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
+from enum import IntEnum, StrEnum
 from types import MappingProxyType
 from typing import Any
 from urllib.parse import parse_qs
 
 from robot_agent.description import DescriptionError, RobotDescription, load_description
-from robot_agent.servos.protocol import HardwareError
+from robot_agent.servos.dynamixel.protocol import HardwareError
 
 
 class OperatingMode(IntEnum):
-    """XM430 Operating Mode (register value)."""
+    """XM430 Operating Mode (register value). The description's joints use velocity, position and
+    extended position; the rest are what else the servo accepts."""
 
+    CURRENT = 0
     VELOCITY = 1
     POSITION = 3
     EXTENDED_POSITION = 4
+    CURRENT_BASED_POSITION = 5
+    PWM = 16
 
 
-class ServoFault(str, Enum):
+class ServoFault(StrEnum):
     OK = "ok"
     HARDWARE_ERROR = "hardware_error"  # the servo reported a hardware error: torqued off until reboot
     NO_REPLY = "no_reply"  # the servo stopped answering (the rest of the bus still does)
@@ -47,7 +53,7 @@ class ServoFault(str, Enum):
     CONFIG_ERROR = "config_error"  # it refused the configuration the description asks for
 
 
-class BusStatus(str, Enum):
+class BusStatus(StrEnum):
     OK = "ok"
     DEGRADED = "degraded"  # connected, but at least one servo is faulted
     LOST = "lost"  # port gone or no servo answers: every actuator put in its safe state
@@ -113,7 +119,9 @@ def joint_specs(desc: RobotDescription) -> tuple[JointSpec, ...]:
             r = getattr(lim, f"{j.name}_deg")
             lo, hi, rate = math.radians(r.lo), math.radians(r.hi), math.radians(lim.pan_tilt_rate_deg)
         else:
-            raise DescriptionError(f"servos.joints: no limits in the description for position joint {j.name!r}")
+            raise DescriptionError(
+                f"servos.joints: no limits in the description for position joint {j.name!r}"
+            )
         specs.append(JointSpec(j.name, j.id, mode, j.gear, lo, hi, rate))
     return tuple(specs)
 
@@ -199,7 +207,8 @@ class BusHealth:
     @property
     def faults(self) -> list[str]:
         out = [f"bus: {self.message}"] if self.status == BusStatus.LOST and self.message else []
-        out += [f"{h.name}: {h.message or h.fault.value}" for h in self.servos.values() if h.fault != ServoFault.OK]
+        faulted = (h for h in self.servos.values() if h.fault != ServoFault.OK)
+        out += [f"{h.name}: {h.message or h.fault.value}" for h in faulted]
         return out
 
 
@@ -207,7 +216,12 @@ GoalsArg = Mapping[str, float] | Iterable[JointGoal]
 
 
 class ServoBus(ABC):
-    """Interface of a servo bus; see the module docstring for units and semantics."""
+    """Interface of a servo bus; see the module docstring for units and semantics.
+
+    A subclass keeps ``_status`` and ``_message`` (why the bus is LOST) up to date, and provides
+    :meth:`_ready`, :meth:`_servo_faults`, :meth:`_set_torque` and :meth:`_reboot`; the rest of the
+    command path is here.
+    """
 
     url: str = ""
 
@@ -216,6 +230,8 @@ class ServoBus(ABC):
         self.specs: Mapping[str, JointSpec] = MappingProxyType({s.name: s for s in joint_specs(desc)})
         self.joints: tuple[str, ...] = tuple(self.specs)
         self._lock = threading.RLock()
+        self._status = BusStatus.OK
+        self._message = ""
 
     # -- the interface -------------------------------------------------------------------------
 
@@ -227,13 +243,21 @@ class ServoBus(ABC):
     def write_goals(self, goals: GoalsArg) -> WriteResult:
         """Send goals (rad/s for wheels, rad for the rest); clamps are reported, NaN refused."""
 
-    @abstractmethod
     def set_torque(self, enabled: bool, joints: Iterable[str] | None = None) -> CommandResult:
         """Torque on or off (all joints by default). A faulted servo is refused torque on."""
+        specs = self.select(joints)
+        with self._lock:
+            if not self._ready():
+                return self._refuse_all(specs)
+            return self._set_torque(enabled, specs)
 
-    @abstractmethod
     def reboot(self, joints: Iterable[str] | None = None) -> CommandResult:
         """Reboot servos: the only way to clear a hardware-error fault. Torque is off after."""
+        specs = self.select(joints)
+        with self._lock:
+            if not self._ready():
+                return self._refuse_all(specs)
+            return self._reboot(specs)
 
     @abstractmethod
     def health(self) -> BusHealth:
@@ -244,7 +268,7 @@ class ServoBus(ABC):
         Watchdog), oldest first, and forget them. Cheap: meant to be called every tick."""
         return []
 
-    def close(self) -> None:  # pragma: no cover - trivial default
+    def close(self) -> None:  # noqa: B027 - a default: not every bus has something to release
         pass
 
     def __enter__(self) -> ServoBus:
@@ -253,7 +277,37 @@ class ServoBus(ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    # -- what a bus provides -------------------------------------------------------------------
+
+    @abstractmethod
+    def _ready(self) -> bool:
+        """Called with the lock held before a command: bring the bus up to date (advance a
+        simulation, retry a lost port when due). False: it cannot take commands now."""
+
+    @abstractmethod
+    def _servo_faults(self) -> Iterable[ServoFault]:
+        """The present fault of every servo."""
+
+    @abstractmethod
+    def _set_torque(self, enabled: bool, specs: list[JointSpec]) -> CommandResult:
+        """:meth:`set_torque` on a bus that is :meth:`_ready`, lock held."""
+
+    @abstractmethod
+    def _reboot(self, specs: list[JointSpec]) -> CommandResult:
+        """:meth:`reboot` on a bus that is :meth:`_ready`, lock held."""
+
     # -- shared helpers ------------------------------------------------------------------------
+
+    def _bus_status(self) -> BusStatus:
+        """LOST or CLOSED as the bus says; else DEGRADED while any servo is faulted, else OK."""
+        if self._status in (BusStatus.LOST, BusStatus.CLOSED):
+            return self._status
+        if any(f != ServoFault.OK for f in self._servo_faults()):
+            return BusStatus.DEGRADED
+        return BusStatus.OK
+
+    def _refuse_all(self, specs: Iterable[JointSpec]) -> CommandResult:
+        return CommandResult((), {sp.name: f"bus {self._status.value}" for sp in specs})
 
     def select(self, joints: Iterable[str] | None) -> list[JointSpec]:
         if joints is None:
@@ -345,6 +399,6 @@ def open_bus(url: str, desc: RobotDescription | None = None, **kwargs: Any) -> S
         from robot_agent.servos.sim import SimServoBus
 
         return SimServoBus(desc, realtime=kwargs.pop("realtime", True), **kwargs)
-    from robot_agent.servos.dynamixel import DynamixelBus
+    from robot_agent.servos.dynamixel.driver import DynamixelBus
 
     return DynamixelBus(desc, spec.port or "", baud=spec.baud, **kwargs)

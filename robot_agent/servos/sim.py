@@ -5,22 +5,23 @@ Time does not pass by itself: call :meth:`SimServoBus.step` (or :meth:`advance_t
 the simulator can run faster than real time. With ``realtime=True`` (what ``open_bus("sim")``
 gives) every call first advances to ``time.monotonic()``.
 
-Dynamics, per servo in joint units, with one time constant ``tau``:
+Dynamics, per servo in joint units, are the simulated XM430's (shared with the emulator:
+:mod:`robot_agent.servos.dynamixel.servo_model`), with one time constant ``tau``:
 - velocity mode (wheels): the rate approaches the goal rate as ``1 - exp(-t/tau)``;
 - position modes (legs, pan, tilt): the angle approaches the goal first-order, but never faster
   than the joint's rate limit (a straight line at the limit, then the exponential tail);
 - torque off: the rate decays to zero with the same ``tau``.
 The fault semantics match the real driver: a servo that reports a hardware error is torqued off
-and reported, and comes back only through :meth:`reboot`.
+and reported, and comes back only through :meth:`reboot`. Which errors the servo shuts its own
+torque off for is the model's default Shutdown mask, from its control table.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 from robot_agent.description import RobotDescription
 from robot_agent.servos.bus import (
@@ -35,18 +36,20 @@ from robot_agent.servos.bus import (
     ServoState,
     WriteResult,
 )
-from robot_agent.servos.protocol import HardwareError
+from robot_agent.servos.dynamixel.control_table import control_table_for
+from robot_agent.servos.dynamixel.protocol import HardwareError
+from robot_agent.servos.dynamixel.servo_model import (
+    AMBIENT_TEMPERATURE_C,
+    OVERHEAT_TEMPERATURE_C,
+    TIME_CONSTANT_S,
+    approach,
+    relax,
+)
 
-# Model parameters of the simulation (not robot numbers: those all come from the description).
-DEFAULT_TIME_CONSTANT_S = 0.05
-AMBIENT_TEMPERATURE_C = 30.0
-OVERHEAT_TEMPERATURE_C = 85.0  # above the XM430's default Temperature Limit (80 degC)
 UNDERVOLTAGE_FRACTION = 0.5  # an injected voltage fault reads this fraction of the nominal voltage
-# Hardware errors the XM430 shuts its own torque off for (its default Shutdown mask).
-SELF_SHUTDOWN = HardwareError.OVERLOAD | HardwareError.OVERHEATING | HardwareError.ELECTRICAL_SHOCK
 
 
-class SimFault(str, Enum):
+class SimFault(StrEnum):
     OVERLOAD = "overload"
     OVERHEATING = "overheating"
     VOLTAGE = "voltage"
@@ -58,32 +61,6 @@ _FAULT_BITS = {
     SimFault.OVERHEATING: HardwareError.OVERHEATING,
     SimFault.VOLTAGE: HardwareError.INPUT_VOLTAGE,
 }
-
-
-def approach(x: float, goal: float, vmax: float, tau: float, dt: float) -> tuple[float, float]:
-    """First-order approach of ``x`` to ``goal`` over ``dt`` with the rate capped at ``vmax``.
-
-    Returns the new value and its rate. Exact, so any ``dt`` is fine.
-    """
-    e = goal - x
-    if e == 0.0 or dt <= 0.0:
-        return x, 0.0
-    s = math.copysign(1.0, e)
-    linear_time = max(0.0, (abs(e) - vmax * tau) / vmax) if vmax > 0 else math.inf
-    if dt <= linear_time:
-        return x + s * vmax * dt, s * vmax
-    x += s * vmax * linear_time
-    dt -= linear_time
-    e = (goal - x) * math.exp(-dt / tau)
-    return goal - e, e / tau
-
-
-def relax(v: float, target: float, tau: float, dt: float) -> tuple[float, float]:
-    """Rate ``v`` relaxing to ``target``: returns (new rate, distance covered during dt)."""
-    k = math.exp(-dt / tau)
-    v_new = target + (v - target) * k
-    distance = target * dt + (v - target) * tau * (1.0 - k)
-    return v_new, distance
 
 
 @dataclass
@@ -112,7 +89,7 @@ class SimServoBus(ServoBus):
         self,
         desc: RobotDescription,
         *,
-        time_constant_s: float = DEFAULT_TIME_CONSTANT_S,
+        time_constant_s: float = TIME_CONSTANT_S,
         realtime: bool = False,
         clock: Callable[[], float] | None = None,
         initial: dict[str, float] | None = None,
@@ -125,13 +102,13 @@ class SimServoBus(ServoBus):
         self._clock = clock or (time.monotonic if realtime else None)
         self.time = self._clock() if self._clock else 0.0
         self._nominal_v = desc.battery.nominal_v
+        # the errors the servo shuts its own torque off for: its default Shutdown mask
+        self.self_shutdown = HardwareError(control_table_for(desc.servos)["shutdown"].initial)
         self.servos: dict[str, _SimServo] = {
             name: _SimServo(spec, voltage=self._nominal_v) for name, spec in self.specs.items()
         }
         for name, value in (initial or {}).items():
             self.set_position(name, value)
-        self._status = BusStatus.OK
-        self._message = ""
         self.counters = {"reads": 0, "writes": 0, "reboots": 0, "clamps": 0}
 
     # -- time ----------------------------------------------------------------------------------
@@ -169,7 +146,9 @@ class SimServoBus(ServoBus):
         if not s.spec.is_velocity:
             s.goal = s.position
 
-    def inject(self, joint: str, fault: SimFault | str, *, persistent: bool = False, value: float | None = None) -> None:
+    def inject(
+        self, joint: str, fault: SimFault | str, *, persistent: bool = False, value: float | None = None
+    ) -> None:
         """Inject a fault; ``persistent`` hardware errors come back after a reboot."""
         fault = SimFault(fault)
         with self._lock:
@@ -187,7 +166,7 @@ class SimServoBus(ServoBus):
                 s.voltage = self._nominal_v * UNDERVOLTAGE_FRACTION if value is None else value
             elif fault == SimFault.OVERLOAD and value is not None:
                 s.current = value
-            if bit & SELF_SHUTDOWN:
+            if bit & self.self_shutdown:
                 s.torque = False
 
     def clear(self, joint: str, fault: SimFault | str = SimFault.NO_REPLY) -> None:
@@ -225,8 +204,8 @@ class SimServoBus(ServoBus):
                 s.fault = ServoFault.HARDWARE_ERROR
                 s.torque = False
                 s.message = (
-                    f"servo {s.spec.name!r} (id {s.spec.id}): hardware error ({s.hardware_error.describe()}); "
-                    "torque off until reboot"
+                    f"servo {s.spec.name!r} (id {s.spec.id}): hardware error "
+                    f"({s.hardware_error.describe()}); torque off until reboot"
                 )
 
     def read_all(self) -> dict[str, ServoState]:
@@ -273,60 +252,50 @@ class SimServoBus(ServoBus):
             self.counters["writes"] += 1
             return WriteResult(sent, tuple(clamps), skipped, self._bus_status())
 
-    def set_torque(self, enabled: bool, joints: Iterable[str] | None = None) -> CommandResult:
-        with self._lock:
-            specs = self.select(joints)
-            self._tick()
-            if self._status == BusStatus.LOST:
-                return CommandResult((), {sp.name: "bus lost" for sp in specs})
-            self._refresh_faults()
-            done, refused = [], {}
-            for sp in specs:
-                s = self.servos[sp.name]
-                if s.no_reply:
-                    refused[sp.name] = "no reply"
-                    continue
-                if enabled and s.fault != ServoFault.OK:
-                    refused[sp.name] = f"{s.message}: reboot first"
-                    continue
-                if enabled and not s.torque:
-                    s.goal = 0.0 if sp.is_velocity else s.position  # hold: torque on never jumps
-                s.torque = bool(enabled)
-                done.append(sp.name)
-            return CommandResult(tuple(done), refused)
+    def _ready(self) -> bool:
+        self._tick()
+        return self._status != BusStatus.LOST
 
-    def reboot(self, joints: Iterable[str] | None = None) -> CommandResult:
-        with self._lock:
-            specs = self.select(joints)
-            self._tick()
-            if self._status == BusStatus.LOST:
-                return CommandResult((), {sp.name: "bus lost" for sp in specs})
-            done, refused = [], {}
-            for sp in specs:
-                s = self.servos[sp.name]
-                if s.no_reply:
-                    refused[sp.name] = "no reply"
-                    continue
-                s.hardware_error = s.persistent
-                if not s.hardware_error & HardwareError.OVERHEATING:
-                    s.temperature = AMBIENT_TEMPERATURE_C
-                if not s.hardware_error & HardwareError.INPUT_VOLTAGE:
-                    s.voltage = self._nominal_v
-                s.current = 0.0
-                s.torque = False
-                s.fault, s.message = ServoFault.OK, ""
-                s.goal = 0.0 if sp.is_velocity else s.position
-                self.counters["reboots"] += 1
-                done.append(sp.name)
-            self._refresh_faults()
-            return CommandResult(tuple(done), refused)
+    def _servo_faults(self) -> Iterable[ServoFault]:
+        return (s.fault for s in self.servos.values())
 
-    def _bus_status(self) -> BusStatus:
-        if self._status in (BusStatus.LOST, BusStatus.CLOSED):
-            return self._status
-        if any(s.fault != ServoFault.OK for s in self.servos.values()):
-            return BusStatus.DEGRADED
-        return BusStatus.OK
+    def _set_torque(self, enabled: bool, specs: list[JointSpec]) -> CommandResult:
+        self._refresh_faults()
+        done, refused = [], {}
+        for sp in specs:
+            s = self.servos[sp.name]
+            if s.no_reply:
+                refused[sp.name] = "no reply"
+                continue
+            if enabled and s.fault != ServoFault.OK:
+                refused[sp.name] = f"{s.message}: reboot first"
+                continue
+            if enabled and not s.torque:
+                s.goal = 0.0 if sp.is_velocity else s.position  # hold: torque on never jumps
+            s.torque = bool(enabled)
+            done.append(sp.name)
+        return CommandResult(tuple(done), refused)
+
+    def _reboot(self, specs: list[JointSpec]) -> CommandResult:
+        done, refused = [], {}
+        for sp in specs:
+            s = self.servos[sp.name]
+            if s.no_reply:
+                refused[sp.name] = "no reply"
+                continue
+            s.hardware_error = s.persistent
+            if not s.hardware_error & HardwareError.OVERHEATING:
+                s.temperature = AMBIENT_TEMPERATURE_C
+            if not s.hardware_error & HardwareError.INPUT_VOLTAGE:
+                s.voltage = self._nominal_v
+            s.current = 0.0
+            s.torque = False
+            s.fault, s.message = ServoFault.OK, ""
+            s.goal = 0.0 if sp.is_velocity else s.position
+            self.counters["reboots"] += 1
+            done.append(sp.name)
+        self._refresh_faults()
+        return CommandResult(tuple(done), refused)
 
     def health(self) -> BusHealth:
         with self._lock:

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 from robot_agent.description import RobotDescription, Servos
-from robot_agent.servos.protocol import BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_S
+from robot_agent.servos.dynamixel.protocol import BUS_WATCHDOG_MAX, BUS_WATCHDOG_UNIT_S
 
 SECONDS_PER_MINUTE = 60.0
 MA_PER_A = 1000.0

@@ -101,7 +101,9 @@ class PacketError(ValueError):
 
 class CrcMismatch(PacketError):
     def __init__(self, packet_id: int, instruction: int, expected: int, got: int) -> None:
-        super().__init__(f"CRC mismatch for id {packet_id}: computed 0x{expected:04X}, packet has 0x{got:04X}")
+        super().__init__(
+            f"CRC mismatch for id {packet_id}: computed 0x{expected:04X}, packet has 0x{got:04X}"
+        )
         self.packet_id = packet_id
         self.instruction = instruction
 
