@@ -29,7 +29,7 @@ def test_model_json_contract(kp):
     out = run("model", "--legs", "30,-60", "--json")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
-    assert KEYS <= set(data)
+    assert set(data) >= KEYS
     a = np.array(data["A"])
     assert a.shape == (6, 5)
     np.testing.assert_allclose(a, actuation_matrix(kp, np.array([0, 0, 0, math.radians(30), math.radians(-60)])))

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from robot_agent.control.supervisor import Mode, Supervisor
-from robot_agent.model.geometry import in_straight_line
 from robot_agent.description import load_description
+from robot_agent.model.geometry import in_straight_line
 
 DESC = load_description()
 C = DESC.control
@@ -319,13 +319,19 @@ def test_partial_arm_command_keeps_the_other_joints():
 
 @pytest.mark.parametrize("start", ["idle", "driving", "reconfiguring"])
 def test_estop_latches_from_any_mode_until_reset(start):
-    sup, t = {"idle": idle_supervisor, "driving": driving_supervisor, "reconfiguring": reconfiguring_supervisor}[start]()
+    sup, t = {"idle": idle_supervisor, "driving": driving_supervisor, "reconfiguring": reconfiguring_supervisor}[
+        start
+    ]()
     assert sup.estop().accepted and sup.estop_latched
     measured_legs = (0.55, -0.55)
     for k in range(300):  # 3 s without a reset: stays latched and stopped
         out = sup.tick(t + 0.01 * k, STILL, measured_legs, ARM)
         assert out.mode is Mode.ESTOP and out.stop and out.twist == (0.0, 0.0, 0.0)
-    for d in (sup.command_twist(t + 3, 0.2, 0, 0), sup.command_legs(t + 3, 0.9, -0.9), sup.command_arm(t + 3, 0.3, 0, 0)):
+    for d in (
+        sup.command_twist(t + 3, 0.2, 0, 0),
+        sup.command_legs(t + 3, 0.9, -0.9),
+        sup.command_arm(t + 3, 0.3, 0, 0),
+    ):
         assert not d.accepted and d.reason == "refused: e-stop latched; reset to release"
     assert sup.reset().accepted and not sup.estop_latched
     out = sup.tick(t + 3.01, STILL, measured_legs, ARM)

@@ -10,7 +10,6 @@ import pytest
 from numpy.polynomial import Polynomial
 from numpy.polynomial.legendre import leggauss
 
-from robot_agent.model.frames import wrap_angle
 from robot_agent.control.trajectory import (
     Trajectory,
     TrajectoryConfig,
@@ -19,6 +18,7 @@ from robot_agent.control.trajectory import (
     plan_trajectory,
 )
 from robot_agent.description import load_description
+from robot_agent.model.frames import wrap_angle
 from robot_agent.model.kinematics import KinematicParams, actuation_matrix
 
 DESC = load_description()
@@ -61,7 +61,9 @@ def sampled_rates(traj: Trajectory, n: int = 1501) -> np.ndarray:
 # --- the polynomials -----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("derivative", "closed_form", "peak"), [("snap", SNAP_POLY, 35 / 16), ("jerk", JERK_POLY, 15 / 8)])
+@pytest.mark.parametrize(
+    ("derivative", "closed_form", "peak"), [("snap", SNAP_POLY, 35 / 16), ("jerk", JERK_POLY, 15 / 8)]
+)
 def test_single_segment_matches_the_closed_form(derivative, closed_form, peak):
     d, seg_time = 0.8, 4.0
     traj = plan_trajectory([[0, 0, 0, 0, 0], [d, 0, 0, 0, 0]], CONFIG, segment_times=[seg_time], derivative=derivative)

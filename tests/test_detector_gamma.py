@@ -25,7 +25,15 @@ SOURCE = np.array([0.0, 0.0, 1.0])
 
 def make_world(desc, solids=(), activity: float | None = 1.0e8, position=SOURCE) -> World:
     sources = [Source("s", np.asarray(position, dtype=float), activity)] if activity else []
-    return World("t", list(solids), MU, sources, StartPose(-3.0, 0.0, 0.0, (0.0, 0.0)), "concrete", collision_band=robot_collision_band(desc))
+    return World(
+        "t",
+        list(solids),
+        MU,
+        sources,
+        StartPose(-3.0, 0.0, 0.0, (0.0, 0.0)),
+        "concrete",
+        collision_band=robot_collision_band(desc),
+    )
 
 
 def model(desc, world: World) -> GammaModel:
@@ -61,7 +69,9 @@ def test_path_length_through_a_block_is_exact(desc):
     assert rc.path_lengths([0.0, 0.0, 0.5], [0.9, 0.0, 0.5]) == {}
     assert rc.path_lengths([2.0, 0.0, 0.5], [0.0, 0.0, 0.5]) == pytest.approx({"lead": 0.1}, abs=1e-6)
     # many at once, and a zero-length segment
-    many = rc.path_lengths_many(np.array([[0.0, 0.0, 0.5], [0.5, 0.5, 0.5]]), np.array([[2.0, 0.0, 0.5], [0.5, 0.5, 0.5]]))
+    many = rc.path_lengths_many(
+        np.array([[0.0, 0.0, 0.5], [0.5, 0.5, 0.5]]), np.array([[2.0, 0.0, 0.5], [0.5, 0.5, 0.5]])
+    )
     assert many[:, rc.materials.index("lead")] == pytest.approx([0.1, 0.0], abs=1e-6)
 
 
@@ -74,7 +84,9 @@ def test_path_lengths_add_up_per_material(desc):
     rc = Raycaster(make_world(desc, solids, activity=None))
     got = rc.path_lengths([0.0, 0.1, 0.4], [4.0, 0.1, 0.4])
     assert got == pytest.approx({"lead": 0.08, "steel": 0.2}, abs=1e-6)
-    assert rc.transmission(np.array([[0.0, 0.1, 0.4]]), np.array([[4.0, 0.1, 0.4]]))[0] == pytest.approx(math.exp(-123.0 * 0.08 - 57.0 * 0.2), rel=1e-5)
+    assert rc.transmission(np.array([[0.0, 0.1, 0.4]]), np.array([[4.0, 0.1, 0.4]]))[0] == pytest.approx(
+        math.exp(-123.0 * 0.08 - 57.0 * 0.2), rel=1e-5
+    )
 
 
 def test_default_world_lines_of_sight_from_the_port(desc):
@@ -84,7 +96,9 @@ def test_default_world_lines_of_sight_from_the_port(desc):
     src = {s.name: s for s in world.sources}
     assert rc.path_lengths(port, src["cs137_plinth"].position) == {}
     d = src["cs137_shielded"].position - port
-    assert rc.path_lengths(port, src["cs137_shielded"].position) == pytest.approx({"lead": 0.025 * np.linalg.norm(d) / d[0]}, rel=1e-4)
+    assert rc.path_lengths(port, src["cs137_shielded"].position) == pytest.approx(
+        {"lead": 0.025 * np.linalg.norm(d) / d[0]}, rel=1e-4
+    )
     # from the outer area, through 0.5 m of concrete beside the port
     assert rc.path_lengths([-1.0, 0.5, 0.3], [1.0, 0.5, 0.3]) == pytest.approx({"concrete": 0.5}, abs=1e-6)
 
@@ -97,7 +111,9 @@ def test_free_space_rate_matches_the_hand_formula(desc):
     p = SOURCE - [1.0, 0.0, 0.0]
     expected = on_axis_rate(desc, 1.0e8, 1.0) + desc.sensors.gamma.background_cps
     assert gm.true_rate(p, [1.0, 0.0, 0.0]) == pytest.approx(expected, rel=1e-9)
-    assert gm.expected_rate(p, [2.0, 0.0, 0.0]) == pytest.approx(expected / (1 + expected * desc.sensors.gamma.dead_time_s), rel=1e-9)
+    assert gm.expected_rate(p, [2.0, 0.0, 0.0]) == pytest.approx(
+        expected / (1 + expected * desc.sensors.gamma.dead_time_s), rel=1e-9
+    )
     assert CS137_GAMMA_YIELD == 0.851
 
 
@@ -143,7 +159,9 @@ def test_attenuation_through_a_known_block(desc):
     # obliquely, the path is thick / cos
     p2 = SOURCE - [1.0, 0.6, 0.0]
     b2 = (SOURCE - p2) / np.linalg.norm(SOURCE - p2)
-    ratio = (model(desc, make_world(desc, [shield])).true_rate(p2, b2) - bg) / (model(desc, make_world(desc)).true_rate(p2, b2) - bg)
+    ratio = (model(desc, make_world(desc, [shield])).true_rate(p2, b2) - bg) / (
+        model(desc, make_world(desc)).true_rate(p2, b2) - bg
+    )
     assert ratio == pytest.approx(math.exp(-123.0 * thick * math.hypot(1.0, 0.6) / 1.0), rel=1e-5)
 
 

@@ -7,13 +7,12 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-
 from hypothesis import given
 from hypothesis import strategies as st
 
 from robot_agent.model import frames
 from robot_agent.model.frames import wrap_angle
-from robot_agent.model.kinematics import KinematicParams, wheel_positions
+from robot_agent.model.kinematics import wheel_positions
 from robot_agent.model.urdf import build_urdf
 
 
@@ -81,10 +80,25 @@ def test_urdf_matches_frames(desc, kp, q):
 def test_urdf_joints_and_limits(desc):
     root = ET.fromstring(build_urdf(desc))
     movable = {j.get("name"): j for j in root.findall("joint") if j.get("type") != "fixed"}
-    assert set(movable) == {"wheel_1", "wheel_2", "wheel_3", "wheel_4", "leg_1", "leg_2", "arm_lift", "arm_level", "pan", "tilt"}
+    assert set(movable) == {
+        "wheel_1",
+        "wheel_2",
+        "wheel_3",
+        "wheel_4",
+        "leg_1",
+        "leg_2",
+        "arm_lift",
+        "arm_level",
+        "pan",
+        "tilt",
+    }
     lim = movable["leg_1"].find("limit")
     assert float(lim.get("lower")) == desc.limits.leg_1.lo and float(lim.get("upper")) == desc.limits.leg_1.hi
-    masses = sum(float(link.find("inertial/mass").get("value")) for link in root.findall("link") if link.find("inertial") is not None)
+    masses = sum(
+        float(link.find("inertial/mass").get("value"))
+        for link in root.findall("link")
+        if link.find("inertial") is not None
+    )
     assert masses == pytest.approx(desc.masses.total)
 
 

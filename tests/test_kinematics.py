@@ -27,7 +27,14 @@ RNG = np.random.default_rng(20261214)
 def random_states(desc, n):
     lim1, lim2 = desc.limits.legs
     return [
-        np.array([*RNG.uniform(-2, 2, 2), RNG.uniform(-math.pi, math.pi), RNG.uniform(lim1.lo, lim1.hi), RNG.uniform(lim2.lo, lim2.hi)])
+        np.array(
+            [
+                *RNG.uniform(-2, 2, 2),
+                RNG.uniform(-math.pi, math.pi),
+                RNG.uniform(lim1.lo, lim1.hi),
+                RNG.uniform(lim2.lo, lim2.hi),
+            ]
+        )
         for _ in range(n)
     ]
 
@@ -179,7 +186,9 @@ def test_centre_frame_turns_about_the_geometric_centre(desc, kp):
         about_b = wheel_jacobian(kp, x, "base") @ np.array([v_b[0], v_b[1], w, 0, 0])
         np.testing.assert_allclose(about_r, about_b, atol=1e-12)
         # and the two frames agree on translation and leg columns
-        np.testing.assert_allclose(wheel_jacobian(kp, x, "centre")[:, [0, 1, 3, 4]], wheel_jacobian(kp, x)[:, [0, 1, 3, 4]])
+        np.testing.assert_allclose(
+            wheel_jacobian(kp, x, "centre")[:, [0, 1, 3, 4]], wheel_jacobian(kp, x)[:, [0, 1, 3, 4]]
+        )
 
 
 def test_wheel_positions_at_the_u(desc, kp):

@@ -13,7 +13,6 @@ import pytest
 
 from robot_agent.wire import messages as m
 from robot_agent.wire.messages import WireError
-from robot_agent.wire.status import StatusReport
 from robot_agent.wire.session import (
     DEFAULT_ENDPOINT,
     Bus,
@@ -24,6 +23,7 @@ from robot_agent.wire.session import (
     open_session,
     validate_endpoint,
 )
+from robot_agent.wire.status import StatusReport
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -242,7 +242,7 @@ def test_only_loopback_sockets(pair):
     _, _, before = pair
     new = [s for s in _sockets() if s not in before]
     assert any(state == LISTEN for _, _, state in new), "the agent should listen"
-    for proto, local, state in new:
+    for proto, local, _state in new:
         assert proto in ("tcp", "tcp6"), f"unexpected {proto} socket {local} (scouting should be off)"
         if proto == "tcp":
             assert local.startswith(LOOPBACK_V4 + ":"), f"socket on {local}"
@@ -375,7 +375,9 @@ def test_commands_and_status_cross(pair):
         assert operator.wait_matched(name, 3.0)
         operator.publish(name, msg)
     assert robot.wait_matched("status", 3.0)
-    robot.publish("status", StatusReport(1.0, "idle", last_command="cmd_goal", last_outcome="accepted", outcome_seq=5).to_msg())
+    robot.publish(
+        "status", StatusReport(1.0, "idle", last_command="cmd_goal", last_outcome="accepted", outcome_seq=5).to_msg()
+    )
     assert _wait(lambda: len(got) == 6)
     assert m.joint_positions(got["cmd_arm"]) == {"arm_lift": 0.5, "pan": 0.0, "tilt": -0.2}
     assert got["cmd_mode"].pose_source == "odometry" and got["cmd_mode"].port_transit == 1

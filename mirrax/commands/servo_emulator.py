@@ -47,7 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--link", required=True, type=Path, help="path of the symlink to create for the pty")
     p.add_argument("--ids", default=None, help="servo ids to serve, e.g. 1-8 or 1,2,5-8 (default: the description's)")
     p.add_argument("--baud", type=int, default=None, help="baud rate to serve at (default: the description's)")
-    p.add_argument("--description", type=Path, default=None, help="robot description TOML (default: assets/mirrax.toml)")
+    p.add_argument(
+        "--description", type=Path, default=None, help="robot description TOML (default: assets/mirrax.toml)"
+    )
     p.set_defaults(func=run)
 
 

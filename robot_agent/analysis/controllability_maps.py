@@ -15,9 +15,9 @@ import numpy as np
 
 from robot_agent.description import RobotDescription
 from robot_agent.model.controllability import (
-    ControllabilityMap,
     TRIPLETS,
     WHEEL_SETS,
+    ControllabilityMap,
     controllability_map,
     grid_angles,
     set_label,
@@ -36,7 +36,7 @@ def compute_map(desc: RobotDescription, step_deg: float = 5.0, progress: Progres
         return controllability_map(kp, phi1, phi2)
     # Row by row so a long run shows progress.
     rows = []
-    for i, a in enumerate(phi1):
+    for i in range(len(phi1)):
         rows.append(controllability_map(kp, phi1[i : i + 1], phi2))
         progress(i + 1, len(phi1))
     return ControllabilityMap(

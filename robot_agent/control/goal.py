@@ -9,8 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot_agent.model.frames import wrap_angle
 from robot_agent.control.trajectory import Trajectory, TrajectoryConfig, plan_trajectory
+from robot_agent.model.frames import wrap_angle
 
 # After the trajectory ends, hold the goal until within these (m, rad) or this long (s).
 ARRIVED_M = 0.01
@@ -25,7 +25,9 @@ class GoalTracker:
     goal: np.ndarray  # x at the end (5,)
 
     @classmethod
-    def plan(cls, config: TrajectoryConfig, now: float, x: np.ndarray, goal_xy_theta: tuple[float, float, float]) -> GoalTracker:
+    def plan(
+        cls, config: TrajectoryConfig, now: float, x: np.ndarray, goal_xy_theta: tuple[float, float, float]
+    ) -> GoalTracker:
         """Plan from x to the goal pose, legs where they are. Raises TrajectoryError if it cannot."""
         start = np.array(x, dtype=float)
         end = start.copy()

@@ -269,7 +269,9 @@ class Supervisor:
         for joint, value, (lo, hi) in zip(ARM_JOINTS, target, self._cfg.arm_limits, strict=True):
             if not lo <= value <= hi:
                 return self._decide(
-                    _refused(name, f"{joint} target {_deg(value)} deg is outside its limits [{_deg(lo)}, {_deg(hi)}] deg")
+                    _refused(
+                        name, f"{joint} target {_deg(value)} deg is outside its limits [{_deg(lo)}, {_deg(hi)}] deg"
+                    )
                 )
         not_static = self._static_refusal(now)
         if not_static:
@@ -363,9 +365,11 @@ class Supervisor:
             t = self._leg_targets
             if abs(self._legs[0] - t[0]) <= tol and abs(self._legs[1] - t[1]) <= tol:
                 self._legs_moving = False
-        if self._arm_moving and self._arm is not None and self._arm_targets is not None:
-            if all(abs(m - t) <= tol for m, t in zip(self._arm, self._arm_targets, strict=True)):
-                self._arm_moving = False
+        if (
+            self._arm_moving and self._arm is not None and self._arm_targets is not None
+            and all(abs(m - t) <= tol for m, t in zip(self._arm, self._arm_targets, strict=True))
+        ):
+            self._arm_moving = False
 
         stop = self._estop
         return SupervisorOutput(
@@ -386,7 +390,9 @@ class Supervisor:
         arithmetic on a value that might overflow."""
         cfg = self._cfg
         for label, value, limit, unit in (
-            ("v_x", vx, cfg.max_speed, "m/s"), ("v_y", vy, cfg.max_speed, "m/s"), ("omega", wz, cfg.max_turn_rate, "rad/s"),
+            ("v_x", vx, cfg.max_speed, "m/s"),
+            ("v_y", vy, cfg.max_speed, "m/s"),
+            ("omega", wz, cfg.max_turn_rate, "rad/s"),
         ):
             if not -limit <= value <= limit:
                 return f"{label} {value:.3g} {unit} is beyond the robot's {limit:.2f} {unit} command limit"

@@ -25,8 +25,8 @@ from typing import Literal
 import numpy as np
 
 from robot_agent.control.actuation import ActuationModel
-from robot_agent.model.frames import wrap_angle
 from robot_agent.description import RobotDescription
+from robot_agent.model.frames import wrap_angle
 from robot_agent.model.kinematics import N_STATE, Frame
 
 Derivative = Literal["jerk", "snap"]

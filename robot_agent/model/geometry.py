@@ -15,7 +15,6 @@ import numpy as np
 from robot_agent.description import RobotDescription
 from robot_agent.model.kinematics import LEG_OF_WHEEL, KinematicParams, leg_direction, wheel_positions
 
-
 # The straight-line configuration, from the frame conventions (SPEC.md section 1): both legs
 # along the body axis, leg 1 pointing back and leg 2 forward.
 STRAIGHT_LINE = (math.pi / 2, -math.pi / 2)

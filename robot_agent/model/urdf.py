@@ -44,10 +44,22 @@ class _Builder:
             ET.SubElement(inertial, "mass", value=f"{mass:.6g}")
             # Point-mass model (SPEC.md): a small isotropic inertia keeps URDF tools content.
             i = mass * 1e-4
-            ET.SubElement(inertial, "inertia", ixx=f"{i:.3g}", iyy=f"{i:.3g}", izz=f"{i:.3g}", ixy="0", ixz="0", iyz="0")
+            ET.SubElement(
+                inertial, "inertia", ixx=f"{i:.3g}", iyy=f"{i:.3g}", izz=f"{i:.3g}", ixy="0", ixz="0", iyz="0"
+            )
 
-    def joint(self, name: str, kind: str, parent: str, child: str, xyz=(0, 0, 0), rpy=(0, 0, 0),
-              axis=None, limit: tuple[float, float, float] | None = None, mimic: tuple[str, float] | None = None) -> None:
+    def joint(
+        self,
+        name: str,
+        kind: str,
+        parent: str,
+        child: str,
+        xyz=(0, 0, 0),
+        rpy=(0, 0, 0),
+        axis=None,
+        limit: tuple[float, float, float] | None = None,
+        mimic: tuple[str, float] | None = None,
+    ) -> None:
         j = ET.SubElement(self.root, "joint", name=name, type=kind)
         ET.SubElement(j, "parent", link=parent)
         ET.SubElement(j, "child", link=child)
@@ -86,7 +98,9 @@ def build_urdf(desc: RobotDescription) -> str:
     for i, offset in enumerate(g.wheel_offsets):
         leg = LEG_OF_WHEEL[i] + 1
         # The wheel's axle lies along its leg (+y of the leg frame); URDF cylinders run along z.
-        b.joint(f"wheel_{i + 1}", "continuous", f"leg_{leg}_link", f"wheel_{i + 1}_link", xyz=(0, offset, 0), axis=(0, 1, 0))
+        b.joint(
+            f"wheel_{i + 1}", "continuous", f"leg_{leg}_link", f"wheel_{i + 1}_link", xyz=(0, offset, 0), axis=(0, 1, 0)
+        )
         b.link(f"wheel_{i + 1}_link", _cylinder(g.wheel_radius, g.wheel_width), rpy=(math.pi / 2, 0, 0),
                colour="wheel", mass=m.wheel)
     front = desc.sensors.lidar_front
@@ -104,12 +118,21 @@ def build_urdf(desc: RobotDescription) -> str:
             mimic=("arm_lift", -1.0))
     b.link("pan_base")
     pan, tilt, rate = lim.pan_deg, lim.tilt_deg, math.radians(lim.pan_tilt_rate_deg)
-    b.joint("pan", "revolute", "pan_base", "pan_link", axis=(0, 0, 1), limit=(math.radians(pan.lo), math.radians(pan.hi), rate))
+    b.joint(
+        "pan",
+        "revolute",
+        "pan_base",
+        "pan_link",
+        axis=(0, 0, 1),
+        limit=(math.radians(pan.lo), math.radians(pan.hi), rate),
+    )
     b.link("pan_link", _cylinder(0.02, arm.pan_to_tilt), xyz=(0, 0, arm.pan_to_tilt / 2), colour="sensor")
     b.joint("tilt", "revolute", "pan_link", "pan_tilt", xyz=(0, 0, arm.pan_to_tilt), axis=(0, -1, 0),
             limit=(math.radians(tilt.lo), math.radians(tilt.hi), rate))
     b.link("pan_tilt", _box(0.04, 0.08, 0.02), colour="sensor")
-    b.joint("lidar_top_mount", "fixed", "pan_tilt", "lidar_top", xyz=(0, 0, arm.tilt_to_sensor), rpy=(math.pi / 2, 0, 0))
+    b.joint(
+        "lidar_top_mount", "fixed", "pan_tilt", "lidar_top", xyz=(0, 0, arm.tilt_to_sensor), rpy=(math.pi / 2, 0, 0)
+    )
     b.link("lidar_top", _box(0.06, 0.06, 0.087), colour="sensor")
     b.joint("gamma_mount", "fixed", "pan_tilt", "gamma", xyz=desc.sensors.gamma.offset)
     b.link("gamma", _cylinder(0.012, 0.06), rpy=(0, math.pi / 2, 0), colour="sensor")

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
@@ -276,7 +276,9 @@ def pose_to_xyz_yaw(p: Any) -> tuple[float, float, float, float]:
 
 
 def pose_stamped(stamp_s: float, frame_id: str, x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> Any:
-    return msg_class("geometry_msgs/msg/PoseStamped")(header=make_header(stamp_s, frame_id), pose=pose(x, y, z, yaw=yaw))
+    return msg_class("geometry_msgs/msg/PoseStamped")(
+        header=make_header(stamp_s, frame_id), pose=pose(x, y, z, yaw=yaw)
+    )
 
 
 def pose_stamped_to_xy_yaw(msg: Any) -> tuple[float, float, float]:
