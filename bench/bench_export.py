@@ -12,7 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from groundstation.export import map_arrays, rebuild_map, write_cloud, write_gamma_csv
+from groundstation.export import map_arrays, rebuild_map, source_estimate, write_cloud, write_gamma_csv
 from groundstation.recording.reader import ReadReport, read_messages
 from robot_agent.description import load_description
 
@@ -37,16 +37,16 @@ def main() -> None:
         t0 = time.perf_counter()
         rebuilt = rebuild_map(desc, path)
         t_map = time.perf_counter() - t0
-        pts, vals = map_arrays(rebuilt.builder)
+        pts, vals = map_arrays(rebuilt.mission_map)
         write_cloud(Path(tmp) / "cloud.ply", pts, vals, "height")
-        est = rebuilt.builder.estimator.estimate(rebuilt.builder.gamma, rebuilt.builder.voxels)
-        write_gamma_csv(Path(tmp) / "gamma.csv", rebuilt.builder, est)
+        write_gamma_csv(Path(tmp) / "gamma.csv", rebuilt.mission_map, source_estimate(rebuilt.mission_map))
         t_export = time.perf_counter() - t0
     dur = rebuilt.duration_s
     print(f"simulated mission: {dur:.1f} s, {n} messages, {size / 1e6:.1f} MB (recorded in {t_rec:.1f} s)")
-    print(f"  raw read      {t_read:6.2f} s  = {dur / t_read:6.1f}x real time  ({size / 1e6 / t_read:.1f} MB/s, {n / t_read:.0f} msg/s)")
+    print(f"  raw read      {t_read:6.2f} s  = {dur / t_read:6.1f}x real time  "
+          f"({size / 1e6 / t_read:.1f} MB/s, {n / t_read:.0f} msg/s)")
     print(f"  full export   {t_export:6.2f} s  = {dur / t_export:6.1f}x real time  (map rebuild {t_map:.2f} s, "
-          f"{len(pts)} voxels, {rebuilt.builder.stats.scans_placed} scans)")
+          f"{len(pts)} voxels, {rebuilt.mission_map.stats.scans_placed} scans)")
     print(f"  export / raw read time: {t_export / t_read:.1f}")
 
 

@@ -86,22 +86,24 @@ def main() -> int:
             time.sleep(opts.warmup)
             with lock:
                 b0, f0 = received["bytes"], received["frames"]
-            pts0 = link.mapper.stats.points_in
+            pts0 = app.map_worker.stats.points_in
             sent0 = app.scene_view.chunks.bytes_sent
             t0 = time.monotonic()
             time.sleep(opts.seconds)
             dt = time.monotonic() - t0
             with lock:
                 b1, f1 = received["bytes"], received["frames"]
-            pts1 = link.mapper.stats.points_in
+            pts1 = app.map_worker.stats.points_in
             sent1 = app.scene_view.chunks.bytes_sent
             sweeping.set()
             browser.close()
-        st = link.mapper.stats
-        print(f"station -> browser, steady scanning: {(b1 - b0) / dt / 1e6:.2f} MB/s in {(f1 - f0) / dt:.1f} WebSocket frames/s")
+        st = app.map_worker.stats
+        print(f"station -> browser, steady scanning: {(b1 - b0) / dt / 1e6:.2f} MB/s in "
+              f"{(f1 - f0) / dt:.1f} WebSocket frames/s")
         print(f"  of which map chunks (payload, as sent by the station): {(sent1 - sent0) / dt / 1e6:.2f} MB/s")
         print(f"  LiDAR points into the map: {(pts1 - pts0) / dt:,.0f} points/s; map now {st.voxels:,} voxels in "
-              f"{len(app.scene_view.chunks.nodes)} chunks ({st.memory_bytes / 1e6:.1f} MB); scans dropped {st.scans_dropped}")
+              f"{len(app.scene_view.chunks.nodes)} chunks ({st.memory_bytes / 1e6:.1f} MB); "
+              f"scans dropped {st.scans_dropped}")
         print(f"  for scale, re-sending the whole map every second would be {st.voxels * 9 / 1e6:.2f} MB/s "
               "(9 bytes a point: float16 xyz + rgb)")
     finally:

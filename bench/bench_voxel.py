@@ -31,9 +31,9 @@ from robot_agent.sim.lidar import LidarModel
 from robot_agent.sim.raycast import Raycaster
 from robot_agent.sim.world import load_world
 
-
 # Open floor inside the cell (x 0.5..4.5, y -2..2 in assets/worlds/cell), clear of the clutter.
-CELL_STOPS = np.array([(0.9, 0.0), (1.6, -0.5), (2.5, -0.6), (3.1, -0.2), (2.0, 0.4), (2.8, 1.2), (1.2, 0.2), (3.0, 0.9)])
+CELL_STOPS = np.array([(0.9, 0.0), (1.6, -0.5), (2.5, -0.6), (3.1, -0.2), (2.0, 0.4), (2.8, 1.2), (1.2, 0.2),
+                       (3.0, 0.9)])
 
 
 def sweep_scans(n_scans: int, seed: int = 0) -> list[np.ndarray]:
@@ -93,7 +93,8 @@ def main() -> None:
     per_scan = max(1, n1 // len(scans))
     more = sweep_scans(max(0, math.ceil((args.total - n1) / per_scan)), seed=7)
     print(f"{len(scans) + len(more)} top-LiDAR scans of the default world, {n1 + sum(len(p) for p in more)} "
-          f"points (finite returns) generated in {time.perf_counter() - t0:.1f} s; voxel {s} m; open3d {o3d.__version__}")
+          f"points (finite returns) generated in {time.perf_counter() - t0:.1f} s; voxel {s} m; "
+          f"open3d {o3d.__version__}")
 
     # incremental, first phase
     vm = VoxelMap(voxel_size=s)
@@ -135,8 +136,8 @@ def main() -> None:
         t_o3d = time.perf_counter() - t1
         n_ref = len(np.unique(np.floor(batch / s).astype(np.int64), axis=0))
         print(f"batch {label:<16} VoxelMap.insert {t_ours * 1e3:7.0f} ms ({len(batch) / t_ours / 1e6:5.2f} Mpt/s)  "
-              f"voxel_down_sample {t_o3d * 1e3:7.0f} ms ({len(batch) / t_o3d / 1e6:5.2f} Mpt/s, + {t_conv * 1e3:.0f} ms "
-              f"to build the cloud)")
+              f"voxel_down_sample {t_o3d * 1e3:7.0f} ms ({len(batch) / t_o3d / 1e6:5.2f} Mpt/s, "
+              f"+ {t_conv * 1e3:.0f} ms to build the cloud)")
         print(f"  voxels: VoxelMap {len(vb)} (np.unique of floor(p/s): {n_ref}), open3d {n_o3d}; "
               f"memory_bytes {vb.memory_bytes() / 1e6:.1f} MB")
 
@@ -152,8 +153,8 @@ def main() -> None:
           f"filled in {t_fill:.2f} s ({full.max_voxels / t_fill / 1e6:.1f} Mpt/s)")
     times3 = incremental(full, scans[:500])
     report_incremental("  then 500 scans (evicting)", times3, sum(len(p) for p in scans[:500]))
-    print(f"  {len(full)} voxels (max {full.max_voxels}), evicted {full.evicted_voxels} in {full.evicted_chunks} chunks, "
-          f"{full.memory_bytes() / 1e6:.0f} MB")
+    print(f"  {len(full)} voxels (max {full.max_voxels}), evicted {full.evicted_voxels} in "
+          f"{full.evicted_chunks} chunks, {full.memory_bytes() / 1e6:.0f} MB")
     t1 = time.perf_counter()
     n_b = full.bounds()
     print(f"  bounds() {(time.perf_counter() - t1) * 1e3:.1f} ms: {np.round(n_b[0], 2)} .. {np.round(n_b[1], 2)}")

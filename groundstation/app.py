@@ -1,10 +1,14 @@
 """The ground station web app (viser): the shared 3D scene, one control panel per browser, the
 pilot lock, cmd_vel streaming, and the render loop that ties the robot link to the browsers.
 
-Threads: Zenoh's (telemetry into :class:`~groundstation.link.RobotLink`), the map worker, the
-cmd_vel streamer (20 Hz while driving), viser's (GUI callbacks), and one render thread here that
-pushes the robot at 25 Hz, the live scans at 10 Hz, the dirty map chunks at 2 Hz within a byte
-budget, the gamma layer at 1 Hz, and the status text and notifications at 4 Hz.
+The app composes the live station: it owns the map (a :class:`~groundstation.map_worker.MapWorker`
+subscribed to the link's telemetry); in review mode the map is the replay's, rebuilt as t moves.
+
+Threads: Zenoh's (telemetry into :class:`~groundstation.link.RobotLink`, which hands it to the map
+worker's inbox), the map worker, the cmd_vel streamer (20 Hz while driving), viser's (GUI
+callbacks), and one render thread here that pushes the robot at 25 Hz, the live scans at 10 Hz,
+the dirty map chunks at 2 Hz within a byte budget, the gamma layer at 1 Hz, and the status text
+and notifications at 4 Hz.
 """
 
 from __future__ import annotations
@@ -23,7 +27,10 @@ import viser
 from groundstation.drive import DriveStreamer
 from groundstation.gamepad import Gamepad
 from groundstation.link import Notice, RobotLink, Snapshot
+from groundstation.map_worker import MapWorker
 from groundstation.mapping.colour import gamma_colour_scale
+from groundstation.mapping.gamma import SourceEstimate
+from groundstation.mapping.mission_map import MapConfig
 from groundstation.overlays import ray_floor
 from groundstation.panel import ClientPanel
 from groundstation.pilot import PilotLock
@@ -42,13 +49,19 @@ NOTICE_COLOURS = {"refusal": "red", "fault": "orange", "warning": "yellow", "inf
 
 
 class StationApp:
-    def __init__(self, desc: RobotDescription, link: RobotLink, *, host: str = "127.0.0.1", port: int = 8080,
-                 gamepad: bool = True, review: bool = False) -> None:
+    def __init__(self, desc: RobotDescription, link: RobotLink, *, map_config: MapConfig | None = None,
+                 host: str = "127.0.0.1", port: int = 8080, gamepad: bool = True, review: bool = False) -> None:
         """``review``: ``link`` is a :class:`~groundstation.review.MissionReplay` (a recorded
-        mission): a Timeline replaces every control that would command a robot."""
+        mission, which builds its own map): a Timeline replaces every control that would command a
+        robot. Live, the map worker is subscribed to the link here: make the app before starting
+        the link, so that the map misses nothing."""
         self.desc = desc
         self.link = link
         self.review = review
+        self.map_worker: MapWorker | None = None
+        if not review:
+            self.map_worker = MapWorker(desc, map_config)
+            link.on_telemetry(self.map_worker.add_message)
         gamepad = gamepad and not review
         self.host = host
         self.requested_port = port
@@ -82,7 +95,10 @@ class StationApp:
         server = self.server
         server.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="large",
                                    brand_color=(255, 140, 0))
-        self.scene_view = SceneView(server, self.desc, self.urdf_text, self.link.mapper)
+        if self.map_worker is not None:
+            self.map_worker.start()
+        map_view = self.link.map_view if self.review else self.map_worker
+        self.scene_view = SceneView(server, self.desc, self.urdf_text, map_view)
         self._build_view_controls()
         if self.review:
             self._build_timeline()
@@ -110,6 +126,8 @@ class StationApp:
         self.drive.close()
         if self.gamepad is not None:
             self.gamepad.close()
+        if self.map_worker is not None:
+            self.map_worker.close()
         if self.server is not None:
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints "Server stopped"
                 self.server.stop()
@@ -134,7 +152,8 @@ class StationApp:
             clear = gui.add_button("Clear trail", color="gray")
             stops = gamma_colour_scale(*GAMMA_RANGE_CPS)
             legend = " ".join(f'<span style="background:{s.hex};padding:1px 6px;border-radius:3px;color:'
-                              f'{"#000" if i > len(stops) // 2 else "#fff"}">{s.label}</span>' for i, s in enumerate(stops))
+                              f'{"#000" if i > len(stops) // 2 else "#fff"}">{s.label}</span>'
+                              for i, s in enumerate(stops))
             gui.add_html(f'<div style="font-size:0.8em;padding:2px 0">gamma rate (counts/s, log):<br>{legend}</div>')
         colour.on_click(lambda e: sv.set_colour_by(colour.value.lower()))
         show_map.on_update(lambda e: sv.set_map_visible(show_map.value))
@@ -209,7 +228,7 @@ class StationApp:
         rp = self.link
         if rp.map_generation != self._map_generation:
             self._map_generation = rp.map_generation
-            sv.reset_map(rp.mapper)
+            sv.reset_map(rp.map_view)
         if rp.seek_seq != self._seek_seq:
             self._seek_seq = rp.seek_seq
             sv.set_trail(rp.track_xy())
@@ -292,7 +311,8 @@ class StationApp:
             return
         x, y, th = pose
         # position first: viser moves look_at along with a new position
-        client.camera.position = (x - 2.2 * math.cos(th) + 1.2 * math.sin(th), y - 2.2 * math.sin(th) - 1.2 * math.cos(th), 1.8)
+        client.camera.position = (x - 2.2 * math.cos(th) + 1.2 * math.sin(th),
+                                  y - 2.2 * math.sin(th) - 1.2 * math.cos(th), 1.8)
         client.camera.look_at = (x + 0.3 * math.cos(th), y + 0.3 * math.sin(th), 0.15)
 
     def _render_loop(self) -> None:
@@ -410,10 +430,13 @@ class StationApp:
         last = ""
         if st is not None and st.last_command:
             colour = "#ff8787" if st.last_outcome.startswith("refused") else "#8ce99a"
-            last = f'<br>last: <code>{st.last_command}</code> <span style="color:{colour}">{html.escape(st.last_outcome)}</span>'
-        status_md = f'<div style="font-size:0.85em;line-height:1.5;padding:0 2px">{link_txt}<br>{line2}<br>{line3}{last}</div>'
+            last = (f'<br>last: <code>{st.last_command}</code> '
+                    f'<span style="color:{colour}">{html.escape(st.last_outcome)}</span>')
+        status_md = (f'<div style="font-size:0.85em;line-height:1.5;padding:0 2px">'
+                     f'{link_txt}<br>{line2}<br>{line3}{last}</div>')
 
-        ms = self.link.mapper.stats
+        map_view = self.scene_view.map
+        ms = map_view.stats
         cu = self.scene_view.chunks
         rates = snap.rates_hz
         rows = []
@@ -422,18 +445,22 @@ class StationApp:
                 ("mode", f"{st.mode}{' (software stop latched)' if st.estop else ''}"),
                 ("pose source", st.pose_source or "–"),
                 ("port transit", "on" if st.port_transit else "off"),
-                ("GSI · margin · width", f"{st.gsi:.3f} · {st.support_margin_m * 1000:.0f} mm · {st.footprint_width_m * 1000:.0f} mm"),
+                ("GSI · margin · width", f"{st.gsi:.3f} · {st.support_margin_m * 1000:.0f} mm · "
+                                         f"{st.footprint_width_m * 1000:.0f} mm"),
                 ("loop", f"{st.loop_hz:.1f} Hz, p99 late {st.loop_jitter_ms:.1f} ms"),
                 ("faults", "; ".join(st.faults) if st.faults else "none"),
             ]
         rows += [
             ("clock", f"odom stamp age {snap.stamp_age_ms or 0:.0f} ms" + (
-                f" · robot clock offset ≈ {snap.clock_offset_ms:.0f} ms (removed from latency)" if snap.clock_offset_ms else "")),
-            ("link", f"age {snap.age_s:.2f} s · odom {rates.get('odom', 0):.0f} Hz · top LiDAR {rates.get('scan_top', 0):.0f} Hz · gamma {rates.get('gamma', 0):.0f} Hz"),
-            ("map", f"{ms.voxels:,} voxels ({self.link.mapper.config.voxel_size * 100:.0f} cm) · {len(cu.nodes)} chunks drawn · "
-                    f"{len(cu.pending)} pending · {ms.memory_bytes / 1e6:.0f} MB"),
-            ("scans", f"{ms.scans_placed:,} placed · queue {ms.queue_len} · dropped {ms.scans_dropped} · no pose {ms.scans_unplaced} · {ms.worker_ms:.1f} ms each"),
-            ("gamma", f"{ms.gamma_readings:,} readings" + self._estimate_text()),
+                f" · robot clock offset ≈ {snap.clock_offset_ms:.0f} ms (removed from latency)"
+                if snap.clock_offset_ms else "")),
+            ("link", f"age {snap.age_s:.2f} s · odom {rates.get('odom', 0):.0f} Hz · "
+                     f"top LiDAR {rates.get('scan_top', 0):.0f} Hz · gamma {rates.get('gamma', 0):.0f} Hz"),
+            ("map", f"{ms.voxels:,} voxels ({map_view.config.voxel_size * 100:.0f} cm) · "
+                    f"{len(cu.nodes)} chunks drawn · {len(cu.pending)} pending · {ms.memory_bytes / 1e6:.0f} MB"),
+            ("scans", f"{ms.scans_placed:,} placed · queue {ms.queue_len} · dropped {ms.scans_dropped} · "
+                      f"no pose {ms.scans_unplaced} · {ms.worker_ms:.1f} ms each"),
+            ("gamma", f"{ms.gamma_readings:,} readings" + self._estimate_text(map_view.estimate)),
         ]
         detail = "| | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
         if st is not None and st.servos:
@@ -444,8 +471,8 @@ class StationApp:
             )
         return status_md, detail
 
-    def _estimate_text(self) -> str:
-        est = self.link.mapper.estimate
+    @staticmethod
+    def _estimate_text(est: SourceEstimate | None) -> str:
         if est is None:
             return " · no source estimate yet"
         p = est.position

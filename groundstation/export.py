@@ -1,7 +1,8 @@
 """Export a recorded mission: the point cloud (PLY or PCD, via open3d) and the gamma readings (CSV).
 
-The map is rebuilt by the station's own :class:`~groundstation.mapper.MapBuilder`, fed the
-recorded messages in file order, so an export is the map the operator saw live.
+The map is rebuilt by the station's own :class:`~groundstation.mapping.mission_map.MissionMap`,
+fed the recorded messages in file order, so an export is the map the operator saw live. Points,
+detector positions and boresights are in odom (m); stamps are the robot's (s).
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ from typing import Literal
 
 import numpy as np
 
-from groundstation.mapper import MapBuilder, MapConfig
 from groundstation.mapping.colour import GAMMA_SCALE_CPS, height_colours, log_colours
 from groundstation.mapping.gamma import SourceEstimate
+from groundstation.mapping.mission_map import MapConfig, MissionMap
 from groundstation.recording.reader import ReadReport, read_messages
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
@@ -35,7 +36,7 @@ class ExportError(ValueError):
 
 @dataclass(slots=True)
 class Rebuilt:
-    builder: MapBuilder
+    mission_map: MissionMap
     report: ReadReport
     first_stamp: float | None = None
     last_stamp: float | None = None
@@ -54,13 +55,13 @@ Progress = Callable[[int], None]
 
 def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
                 progress: Progress | None = None) -> Rebuilt:
-    """Replay the mission's telemetry into a MapBuilder; what cannot be read is reported, not fatal."""
+    """Replay the mission's telemetry into a MissionMap; what cannot be read is reported, not fatal."""
     if not voxel_size > 0:
         raise ExportError(f"voxel size must be positive, got {voxel_size}")
     # Every reading of the mission is kept (the live view keeps a bounded window).
-    builder = MapBuilder(desc, MapConfig(voxel_size=voxel_size, gamma_capacity=EXPORT_GAMMA_CAPACITY))
+    mission_map = MissionMap(desc, MapConfig(voxel_size=voxel_size, gamma_capacity=EXPORT_GAMMA_CAPACITY))
     report = ReadReport(Path(path))
-    out = Rebuilt(builder, report)
+    out = Rebuilt(mission_map, report)
     for i, rec in enumerate(read_messages(path, report)):
         if progress is not None and i % 500 == 0:
             progress(i)
@@ -75,26 +76,30 @@ def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
         stamp = m.header_stamp_s(msg)
         out.first_stamp = stamp if out.first_stamp is None else min(out.first_stamp, stamp)
         out.last_stamp = stamp if out.last_stamp is None else max(out.last_stamp, stamp)
-        builder.add_message(name, msg, arrived=stamp)
+        mission_map.add_message(name, msg)
         out.messages_used += 1
         if name == "odom":  # a new pose: scans up to it can be placed
-            builder.drain()
-    builder.drain(final=True)
+            mission_map.insert_ready_scans()
+    mission_map.insert_ready_scans(final=True)
     return out
 
 
-def map_arrays(builder: MapBuilder) -> tuple[np.ndarray, np.ndarray]:
+def map_arrays(mission_map: MissionMap) -> tuple[np.ndarray, np.ndarray]:
     """(points (N,3) float32, gamma values (N,) float32, NaN where none) of the whole map."""
-    vox = builder.voxels
     pts, vals = [], []
-    for key in vox.chunk_keys():
-        p = vox.chunk_points(key)
-        v = vox.chunk_values(key)
+    for key in mission_map.voxels.chunk_keys():
+        p, v = mission_map.chunk(key)
         pts.append(p)
         vals.append(v if v is not None else np.full(len(p), np.nan, dtype=np.float32))
     if not pts:
         return np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
     return np.concatenate(pts), np.concatenate(vals)
+
+
+def source_estimate(mission_map: MissionMap) -> SourceEstimate | None:
+    """The source estimate from the mission's readings: the map's own estimate step, due now."""
+    mission_map.update_estimate(0.0, force=True)
+    return mission_map.estimate
 
 
 def write_cloud(path: Path, points: np.ndarray, values: np.ndarray, colour_by: ColourBy,
@@ -126,13 +131,13 @@ GAMMA_COLUMNS = ("stamp_s", "x_m", "y_m", "z_m", "boresight_x", "boresight_y", "
                  "counts", "live_time_s", "interval_s", "rate_cps")
 
 
-def write_gamma_csv(path: Path, builder: MapBuilder, estimate: SourceEstimate | None) -> int:
+def write_gamma_csv(path: Path, mission_map: MissionMap, estimate: SourceEstimate | None) -> int:
     """Every reading with its detector position and boresight (odom frame), then the estimate.
 
     The source estimate comes first as ``#`` comment lines (a CSV reader skips them with
     ``comment='#'``); returns the number of readings written.
     """
-    arrays = builder.gamma.arrays()
+    arrays = mission_map.gamma.arrays()
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
         if estimate is None:

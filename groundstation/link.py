@@ -1,9 +1,10 @@
 """The station's side of Zenoh: telemetry in, commands out, connection health and notices.
 
-:class:`RobotLink` subscribes to the robot's telemetry, keeps the latest state (thread-safe;
-:meth:`RobotLink.snapshot` returns an immutable copy), feeds the map builder (which works in its
-own thread, off Zenoh's), publishes the operator's commands, and turns every command refusal
-(a status with a new ``outcome_seq`` whose outcome is refused) and every new fault into a
+:class:`RobotLink` is transport only: it subscribes to the robot's telemetry, keeps the latest
+state (thread-safe; :meth:`RobotLink.snapshot` returns an immutable copy), hands every telemetry
+message to its listeners (:meth:`RobotLink.on_telemetry`: the map worker, whoever composes the
+station subscribes it), publishes the operator's commands, and turns every command refusal (a
+status with a new ``outcome_seq`` whose outcome is refused) and every new fault into a
 :class:`Notice` for the browsers.
 
 Latency is measured on odom: its *stamp age* is the station's wall clock minus the odom header
@@ -24,10 +25,10 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from groundstation.mapper import MapBuilder, MapConfig
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions
@@ -39,6 +40,9 @@ TELEMETRY = ("odom", "joint_states", "scan_front", "scan_top", "gamma", "status"
 CONNECTED_WITHIN_S = 1.0  # the robot counts as connected while its messages are this fresh
 CLOCK_DISAGREES_MS = 50.0  # a minimum stamp age above this: the robot's clock is not the station's
 LATENCY_WINDOW_S = 30.0
+
+TelemetryListener = Callable[[str, Any, float], None]  # (topic, decoded message, arrival time)
+StatusListener = Callable[[StatusReport], None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,12 +85,10 @@ class _RateMeter:
 
 
 class RobotLink:
-    def __init__(self, options: ZenohOptions, ns: str, desc: RobotDescription, *,
-                 map_config: MapConfig | None = None) -> None:
+    def __init__(self, options: ZenohOptions, ns: str, desc: RobotDescription) -> None:
         self.options = options
         self.ns = ns
         self.desc = desc
-        self.mapper = MapBuilder(desc, map_config)
         self.bus: Bus | None = None
         self._lock = threading.Lock()
         self._snap = Snapshot()
@@ -95,7 +97,8 @@ class RobotLink:
         self._notices: deque[Notice] = deque(maxlen=200)
         self._seen_seq: int | None = None
         self._seen_faults: set[str] = set()
-        self._status_listeners: list = []
+        self._status_listeners: list[StatusListener] = []
+        self._telemetry_listeners: list[TelemetryListener] = []
         self.robot_urdf: str | None = None
         self.decode_errors = 0
         self._ages: deque[tuple[float, float]] = deque(maxlen=5000)
@@ -109,11 +112,9 @@ class RobotLink:
         m.encode(m.bool_msg(True))  # rosbags builds a type's encoder on first use: not on the first STOP
         for topic in TELEMETRY:
             self.bus.subscribe(topic, getattr(self, f"_on_{topic}"))
-        self.mapper.start()
         threading.Thread(target=self._fetch_description, name="station-description", daemon=True).start()
 
     def close(self) -> None:
-        self.mapper.close()
         if self.bus is not None:
             self.bus.close()
             self.bus = None
@@ -121,7 +122,7 @@ class RobotLink:
     def _fetch_description(self) -> None:
         bus = self.bus
         deadline = time.monotonic() + 30.0
-        while bus is not None and not bus._closed and time.monotonic() < deadline:  # noqa: SLF001
+        while bus is not None and not bus.closed and time.monotonic() < deadline:
             try:
                 msg = bus.get_latched("robot_description", timeout=2.0)
             except Exception as exc:  # noqa: BLE001 - a bad reply is a notice, not a crash
@@ -146,19 +147,34 @@ class RobotLink:
             out.append(self._notices.popleft())
         return out
 
-    def on_status(self, listener) -> None:
+    def on_status(self, listener: StatusListener) -> None:
         """Call ``listener(StatusReport)`` on every status (in Zenoh's thread: keep it short)."""
         self._status_listeners.append(listener)
+
+    def on_telemetry(self, listener: TelemetryListener) -> None:
+        """Call ``listener(topic, msg, arrived)`` on every telemetry message, decoded, with its
+        arrival time (station monotonic clock), in Zenoh's thread: keep it short. Register before
+        :meth:`start` to miss nothing."""
+        self._telemetry_listeners.append(listener)
+
+    @staticmethod
+    def _tell(listeners: list, *args: Any) -> None:
+        for listener in list(listeners):
+            try:
+                listener(*args)
+            except Exception:  # noqa: BLE001 - a listener's fault is not the link's
+                log.exception("listener %r failed", listener)
 
     def _notice(self, level: str, title: str, body: str) -> None:
         log.info("%s: %s", title, body) if level in ("info", "refusal") else log.warning("%s: %s", title, body)
         self._notices.append(Notice(level, title, body))
 
-    def _touch(self, topic: str) -> float:
+    def _touch(self, topic: str, msg: Any) -> None:
+        """Count the message's arrival and hand it to the telemetry listeners."""
         now = time.monotonic()
         self._last_rx = now
         self._rates[topic].hit(now)
-        return now
+        self._tell(self._telemetry_listeners, topic, msg, now)
 
     def _on_error(self, topic: str, exc: Exception) -> None:
         self.decode_errors += 1
@@ -167,11 +183,10 @@ class RobotLink:
     # -- telemetry callbacks (Zenoh's threads) ----------------------------------------------------
 
     def _on_odom(self, msg: Any, _raw: bytes) -> None:
-        self._touch("odom")
+        self._touch("odom", msg)
         stamp = m.header_stamp_s(msg)
         x, y, th = m.odometry_to_pose2d(msg)
         twist = m.odometry_to_twist(msg)
-        self.mapper.add_message("odom", msg)
         age = (time.time() - stamp) * 1e3
         now = time.monotonic()
         with self._lock:
@@ -189,27 +204,22 @@ class RobotLink:
                                  stamp_age_ms=age, clock_offset_ms=offset)
 
     def _on_joint_states(self, msg: Any, _raw: bytes) -> None:
-        self._touch("joint_states")
+        self._touch("joint_states", msg)
         positions = m.joint_positions(msg)
-        self.mapper.add_message("joint_states", msg)
         with self._lock:
             self._snap = replace(self._snap, joints=positions)
 
-    def _on_scan(self, topic: str, msg: Any) -> None:
-        self.mapper.add_message(topic, msg, self._touch(topic))
-
     def _on_scan_front(self, msg: Any, _raw: bytes) -> None:
-        self._on_scan("scan_front", msg)
+        self._touch("scan_front", msg)
 
     def _on_scan_top(self, msg: Any, _raw: bytes) -> None:
-        self._on_scan("scan_top", msg)
+        self._touch("scan_top", msg)
 
     def _on_gamma(self, msg: Any, _raw: bytes) -> None:
-        self._touch("gamma")
-        self.mapper.add_message("gamma", msg)
+        self._touch("gamma", msg)
 
     def _on_status(self, msg: Any, _raw: bytes) -> None:
-        self._touch("status")
+        self._touch("status", msg)
         view = StatusReport.from_msg(msg)
         with self._lock:
             self._snap = replace(self._snap, status=view)
@@ -223,11 +233,7 @@ class RobotLink:
         for fault in sorted(faults - self._seen_faults):
             self._notice("fault", "Robot fault", fault)
         self._seen_faults = faults
-        for listener in list(self._status_listeners):
-            try:
-                listener(view)
-            except Exception:  # noqa: BLE001
-                log.exception("status listener failed")
+        self._tell(self._status_listeners, view)
 
     # -- commands -------------------------------------------------------------------------------
 
@@ -253,7 +259,8 @@ class RobotLink:
     def send_estop(self, latched: bool) -> None:
         self._publish("estop", m.bool_msg(latched), wait=True)
 
-    def send_mode(self, *, port_transit: int = -1, reset: bool = False, pose_source: str = "", cancel: bool = False) -> None:
+    def send_mode(self, *, port_transit: int = -1, reset: bool = False, pose_source: str = "",
+                  cancel: bool = False) -> None:
         self._publish("cmd_mode", m.mode_command(pose_source, port_transit, reset, cancel), wait=True)
 
     def send_scan(self, pan_from: float, pan_to: float, rate: float) -> None:

@@ -28,7 +28,8 @@ def outline_segments(desc: RobotDescription, phi1: float, phi2: float, z: float)
     return np.concatenate([loop_segments(r.corners(), z) for r in rects])
 
 
-def support_segments(desc: RobotDescription, phi1: float, phi2: float, z: float) -> tuple[np.ndarray, np.ndarray, float]:
+def support_segments(desc: RobotDescription, phi1: float, phi2: float,
+                     z: float) -> tuple[np.ndarray, np.ndarray, float]:
     """(segments of the support polygon, CoM xy, support margin m) in F_b."""
     bal = geometry.balance(desc, phi1, phi2)
     return loop_segments(bal.support, z), np.asarray(bal.com_xy, dtype=np.float64), float(bal.support_margin)

@@ -71,10 +71,12 @@ class ClientPanel:
             hint="Latches on the robot at once; any browser may press it (hotkey: space). Not the safety "
                  "function: that is the robot's hardware stop (power cut)")
         self.stop_button.on_click(self._on_stop)
-        self.stop_command = gui.add_command("Software stop: stop the robot (latched)", hotkey="space", icon=viser.Icon.HAND_STOP)
+        self.stop_command = gui.add_command("Software stop: stop the robot (latched)", hotkey="space",
+                                            icon=viser.Icon.HAND_STOP)
         self.stop_command.on_trigger(self._on_stop)
-        self.reset_button = self._pilot_only(gui.add_button("Release stop", color="gray", order=2,
-                                                            hint="Release the latched software stop; nothing restarts by itself"))
+        self.reset_button = self._pilot_only(gui.add_button(
+            "Release stop", color="gray", order=2,
+            hint="Release the latched software stop; nothing restarts by itself"))
         self.reset_button.on_click(self._on_reset)
         self.control_button = gui.add_button("Take control", color="blue", icon=viser.Icon.STEERING_WHEEL, order=3)
         self.control_button.on_click(self._on_control)
@@ -95,7 +97,8 @@ class ClientPanel:
             self.jog = self._pilot_only(gui.add_button_group(
                 "Jog", JOG_OPTIONS, hint=f"One step: {d.jog_linear_m * 100:.0f} cm or {d.jog_yaw_deg:.0f} deg"))
             self.click_to_go = self._pilot_only(gui.add_checkbox(
-                "Click floor to go", False, hint="Click a floor point in the 3D view: the robot drives there, legs fixed"))
+                "Click floor to go", False,
+                hint="Click a floor point in the 3D view: the robot drives there, legs fixed"))
             self.cancel_goal = self._pilot_only(gui.add_button("Cancel goal", color="gray"))
             self.gamepad_md = gui.add_markdown(self.app.gamepad_status())
         for h in (self.drive_enabled, self.vx, self.vy, self.wz, self.scale):
@@ -106,12 +109,15 @@ class ClientPanel:
 
         with tabs.add_tab("Legs", viser.Icon.ADJUSTMENTS):
             l1, l2 = lim.legs
-            self.leg1 = self._pilot_only(gui.add_slider("Leg 1 φ1 (deg)", round(_deg(l1.lo), 1), round(_deg(l1.hi), 1), 1.0, 0.0))
-            self.leg2 = self._pilot_only(gui.add_slider("Leg 2 φ2 (deg)", round(_deg(l2.lo), 1), round(_deg(l2.hi), 1), 1.0, 0.0))
+            self.leg1 = self._pilot_only(gui.add_slider("Leg 1 φ1 (deg)", round(_deg(l1.lo), 1),
+                                                        round(_deg(l1.hi), 1), 1.0, 0.0))
+            self.leg2 = self._pilot_only(gui.add_slider("Leg 2 φ2 (deg)", round(_deg(l2.lo), 1),
+                                                        round(_deg(l2.hi), 1), 1.0, 0.0))
             self.preset = self._pilot_only(gui.add_button_group("Preset", [p.label for p in LEG_PRESETS]))
             self.preview_md = gui.add_markdown("")
             self.port_transit = self._pilot_only(gui.add_checkbox(
-                "Port transit mode", False, hint="Allows the straight line (90, -90) deg; applied before such a target"))
+                "Port transit mode", False,
+                hint="Allows the straight line (90, -90) deg; applied before such a target"))
             self.apply_legs = self._pilot_only(gui.add_button("Apply legs", color="green", icon=viser.Icon.CHECK))
         self.leg1.on_update(self._on_leg_target)
         self.leg2.on_update(self._on_leg_target)
@@ -120,15 +126,19 @@ class ClientPanel:
         self.apply_legs.on_click(self._on_apply_legs)
 
         with tabs.add_tab("Arm", viser.Icon.CAMERA):
-            self.lift = self._pilot_only(gui.add_slider("Lift (deg)", lim.arm_lift_deg.lo, lim.arm_lift_deg.hi, 1.0, lim.arm_lift_deg.lo))
+            self.lift = self._pilot_only(gui.add_slider("Lift (deg)", lim.arm_lift_deg.lo, lim.arm_lift_deg.hi, 1.0,
+                                                        lim.arm_lift_deg.lo))
             self.pan = self._pilot_only(gui.add_slider("Pan (deg)", lim.pan_deg.lo, lim.pan_deg.hi, 1.0, 0.0))
             self.tilt = self._pilot_only(gui.add_slider("Tilt (deg)", lim.tilt_deg.lo, lim.tilt_deg.hi, 1.0, 0.0))
             self.apply_arm = self._pilot_only(gui.add_button("Apply arm", color="green", icon=viser.Icon.CHECK))
-            self.sweep_from = self._pilot_only(gui.add_number("Sweep from (deg)", -90.0, min=lim.pan_deg.lo, max=lim.pan_deg.hi, step=1.0))
-            self.sweep_to = self._pilot_only(gui.add_number("Sweep to (deg)", 90.0, min=lim.pan_deg.lo, max=lim.pan_deg.hi, step=1.0))
-            self.sweep_rate = self._pilot_only(gui.add_number("Sweep rate (deg/s)", 15.0, min=1.0, max=lim.pan_tilt_rate_deg, step=1.0))
-            self.scan_button = self._pilot_only(gui.add_button("Stop and scan", icon=viser.Icon.RADAR,
-                                                               hint="With the base stopped: sweep the pan while the top LiDAR and gamma record"))
+            pan = {"min": lim.pan_deg.lo, "max": lim.pan_deg.hi, "step": 1.0}
+            self.sweep_from = self._pilot_only(gui.add_number("Sweep from (deg)", -90.0, **pan))
+            self.sweep_to = self._pilot_only(gui.add_number("Sweep to (deg)", 90.0, **pan))
+            self.sweep_rate = self._pilot_only(gui.add_number("Sweep rate (deg/s)", 15.0, min=1.0,
+                                                              max=lim.pan_tilt_rate_deg, step=1.0))
+            self.scan_button = self._pilot_only(gui.add_button(
+                "Stop and scan", icon=viser.Icon.RADAR,
+                hint="With the base stopped: sweep the pan while the top LiDAR and gamma record"))
         self.apply_arm.on_click(self._on_apply_arm)
         self.scan_button.on_click(self._on_scan)
 
@@ -170,8 +180,9 @@ class ClientPanel:
             self.control_button.label = "Take control"
             self.control_button.color = "blue"
             self.control_button.disabled = pilot is not None
-            self.banner.content = ("**OBSERVER** — another browser is piloting; controls are disabled (SOFTWARE STOP stays live)."
-                                   if pilot is not None else "**OBSERVER** — nobody is piloting. Take control to drive.")
+            self.banner.content = (
+                "**OBSERVER** — another browser is piloting; controls are disabled (SOFTWARE STOP stays live)."
+                if pilot is not None else "**OBSERVER** — nobody is piloting. Take control to drive.")
             if self.drive_enabled.value:
                 self.drive_enabled.value = False
             if self.click_to_go.value:
@@ -357,7 +368,7 @@ class ClientPanel:
             self._ghost_pose = key
             self._ghost_frame.position = (pose[0], pose[1], self.desc.geometry.wheel_radius)
             self._ghost_frame.wxyz = yaw_wxyz(pose[2])
-            self._ghost.update_cfg(joint_cfg(self._ghost._urdf, target))  # noqa: SLF001
+            self._ghost.update_cfg(joint_cfg(self._ghost, target))
             z = -self.desc.geometry.wheel_radius + 0.006
             scene.add_line_segments("/ghost/outline", outline_segments(self.desc, phi1, phi2, z), (90, 190, 255),
                                     thickness=2.0, thickness_units="screen")

@@ -3,14 +3,16 @@
 :class:`MissionReplay` loads a mission file once (the CDR payloads of the telemetry, sorted by
 their header stamps, which are read straight from the bytes; payloads are decoded only when fed),
 and answers the same questions the app asks of :class:`~groundstation.link.RobotLink`:
-``snapshot()`` (pose, joints, status as they were at t), ``mapper`` (the map built from the
-start to t), ``take_notices()``, ``robot_urdf``. Its ``send_*`` methods do nothing: there is no
-robot.
+``snapshot()`` (pose, joints, status as they were at t), ``take_notices()``, ``robot_urdf``, and
+``map_view``: the map built from the start to t (a :class:`~groundstation.map_worker.SharedMap`
+over a :class:`~groundstation.mapping.mission_map.MissionMap`, the live station's map class).
+Its ``send_*`` methods do nothing: there is no robot.
 
 Timeline: ``t`` (mission seconds since the first stamp), ``playing``, ``speed``. Moving forward
-feeds the messages between the old and the new t into the current MapBuilder (``add_message``,
-then ``drain()`` after every odom, so that where each scan lands does not depend on where the
-seeks stopped); moving backward replays a fresh MapBuilder from the start to t, built aside and
+feeds the messages between the old and the new t into the current map (``add_message``, then
+``insert_ready_scans()`` after every odom, so that where each scan lands does not depend on where
+the seeks stopped); moving backward replays a fresh map from the start (or from the last keyframe,
+a ``copy.deepcopy`` of the map taken every ``keyframe_s`` of mission time) to t, built aside and
 swapped in whole (``map_generation`` counts the swaps, so the scene knows to redraw every chunk).
 ``seek_seq`` counts the jumps, so the scene knows to redraw the trail.
 
@@ -23,21 +25,21 @@ waits on a rebuild.
 from __future__ import annotations
 
 import logging
-import copy
 import math
 import os
 import struct
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
 from groundstation.link import Notice, Snapshot
-from groundstation.mapper import MapBuilder, MapConfig
+from groundstation.map_worker import SharedMap
+from groundstation.mapping.mission_map import MapConfig, MissionMap
 from groundstation.recording.reader import MissionFileError, ReadReport, read_messages
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
@@ -67,9 +69,10 @@ def _stamp_of(data: bytes) -> float | None:
 
 @dataclass
 class _State:
-    """Everything fed so far into one MapBuilder: mutated only under the replay's seek lock."""
+    """Everything fed so far into one map: mutated only under the replay's seek lock (and the map
+    under its view's lock too, for the render thread)."""
 
-    mapper: MapBuilder
+    view: SharedMap
     cursor: int = 0  # the next message to feed
     pose: tuple[float, float, float] | None = None
     twist: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -80,28 +83,8 @@ class _State:
     track: list[tuple[float, float]] = field(default_factory=list)  # odom x, y fed so far, thinned
 
 
-def _clone_builder(b: MapBuilder) -> MapBuilder:
-    """An independent copy of an idle (never started) MapBuilder: its data deep-copied, fresh
-    locks and events."""
-    out = MapBuilder.__new__(MapBuilder)
-    for name, value in b.__dict__.items():
-        if name in ("lock", "_live_lock"):
-            value = threading.Lock()
-        elif name in ("_wake", "_stop"):
-            value = threading.Event()
-        elif name == "_thread":
-            value = None
-        elif name in ("desc", "config"):
-            pass  # immutable, shared
-        else:
-            value = copy.deepcopy(value)
-        out.__dict__[name] = value
-    return out
-
-
-def _clone_state(st: _State) -> _State:
-    return _State(_clone_builder(st.mapper), st.cursor, st.pose, st.twist, st.odom_stamp, dict(st.joints),
-                  st.status_index, st.last_stamp, list(st.track))
+def _copy_state(st: _State) -> _State:
+    return replace(st, view=SharedMap(st.view.snapshot()), joints=dict(st.joints), track=list(st.track))
 
 
 class MissionReplay:
@@ -122,7 +105,7 @@ class MissionReplay:
             self.robot_urdf = urdf.decode(errors="replace")
         self._seek_lock = threading.Lock()
         self._pub_lock = threading.Lock()
-        self._state = _State(MapBuilder(desc, self.map_config))
+        self._state = self._fresh_state()
         self.map_generation = 0
         self.seek_seq = 0
         self.playing = False
@@ -189,7 +172,8 @@ class MissionReplay:
         self._names = names
         odom = self._stamps[self._topics == index["odom"]]
         if len(odom) == 0:
-            raise ReviewError(f"{self.path}: no odometry in the file ({self.report.messages} messages): nothing to review")
+            raise ReviewError(f"{self.path}: no odometry in the file ({self.report.messages} messages): "
+                              "nothing to review")
         self.start_stamp = float(odom[0])  # t = 0 at the first pose: the robot is drawn from the start
         self.end_stamp = float(self._stamps[-1])
         self.duration = self.end_stamp - self.start_stamp
@@ -215,8 +199,12 @@ class MissionReplay:
             return self._t, self._snap
 
     @property
-    def mapper(self) -> MapBuilder:
-        return self._state.mapper
+    def map_view(self) -> SharedMap:
+        """The map at t, for the render thread (replaced whole by a backward seek: map_generation)."""
+        return self._state.view
+
+    def _fresh_state(self) -> _State:
+        return _State(SharedMap(MissionMap(self.desc, self.map_config)))
 
     def seek(self, t: float) -> None:
         """Show the mission as it was at ``t`` (seconds from the start), in the caller's thread."""
@@ -249,15 +237,11 @@ class MissionReplay:
             t_start = time.perf_counter()
             n = int((target - self.start_stamp) // self.keyframe_s)
             keys = [k for k in self._keyframes if k <= n and self._keyframes[k].last_stamp <= target]
-            if keys:
-                fresh = _clone_state(self._keyframes[max(keys)])
-            else:
-                fresh = _State(MapBuilder(self.desc, self.map_config))
+            fresh = _copy_state(self._keyframes[max(keys)]) if keys else self._fresh_state()
             self._feed(fresh, target)
             self.last_rebuild_s = time.perf_counter() - t_start
             log.info("rebuilt the map to t = %.2f s in %.2f s", t, self.last_rebuild_s)
-            old, self._state = self._state, fresh
-            old.mapper.close()
+            self._state = fresh
             self.map_generation += 1
         else:
             self._feed(st, target, notices=not jump)
@@ -268,8 +252,7 @@ class MissionReplay:
     def _feed(self, st: _State, target: float, *, notices: bool = False) -> None:
         stamps, topics, data, names = self._stamps, self._topics, self._data, self._names
         end = int(np.searchsorted(stamps, target, side="right"))
-        mapper = st.mapper
-        scans_waiting = False
+        view, mission_map = st.view, st.view.map
         for k in range(st.cursor, end):
             name = names[topics[k]]
             if name == "status":
@@ -283,7 +266,10 @@ class MissionReplay:
                 self.decode_errors += 1
                 log.debug("%s", exc)
                 continue
-            mapper.add_message(name, msg, float(stamps[k]))
+            with view.lock:
+                mission_map.add_message(name, msg)
+                if name == "odom":  # a new pose: scans up to it can be placed
+                    mission_map.insert_ready_scans()
             if name == "odom":
                 st.pose = m.odometry_to_pose2d(msg)
                 st.twist = m.odometry_to_twist(msg)
@@ -291,23 +277,19 @@ class MissionReplay:
                 x, y = st.pose[0], st.pose[1]
                 if not st.track or math.hypot(x - st.track[-1][0], y - st.track[-1][1]) >= 0.02:
                     st.track.append((x, y))
-                if scans_waiting:
-                    mapper.drain()
-                    scans_waiting = False
                 n = int((stamps[k] - self.start_stamp) // self.keyframe_s)
                 if n > 0 and n not in self._keyframes and self._keyframe_bytes < KEYFRAME_BYTES:
                     st.cursor = k + 1
                     st.last_stamp = float(stamps[k])
-                    self._keyframes[n] = _clone_state(st)
-                    self._keyframe_bytes += int(mapper.voxels.memory_bytes())
+                    self._keyframes[n] = _copy_state(st)
+                    self._keyframe_bytes += int(mission_map.voxels.memory_bytes())
             elif name == "joint_states":
                 st.joints = {**st.joints, **m.joint_positions(msg)}
-            elif name in ("scan_front", "scan_top"):
-                scans_waiting = True
         if end > st.cursor:
             st.last_stamp = float(stamps[end - 1])
         st.cursor = max(st.cursor, end)
-        mapper.drain()  # gamma readings; scans newer than the last odom stay queued for their pose
+        with view.lock:  # scans waiting on the joints; those newer than the last odom wait for their pose
+            mission_map.insert_ready_scans()
 
     def _status_notices(self, prev: int, k: int) -> None:
         """While playing: a command refusal or a new fault shows as it did live."""
@@ -378,11 +360,9 @@ class MissionReplay:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
-        self._state.mapper.close()
 
     def _run(self) -> None:
         last = time.monotonic()
-        last_estimate = 0.0
         while not self._stop.is_set():
             self._wake.wait(TICK_S)
             self._wake.clear()
@@ -400,9 +380,7 @@ class MissionReplay:
                         self._seek(t, jump=False)
                         if t >= self.duration:
                             self.playing = False  # after the seek: who sees it stopped sees the end
-                    if now - last_estimate > self.map_config.estimate_period_s:
-                        last_estimate = now
-                        self._state.mapper._maybe_estimate()  # noqa: SLF001 - the worker's step, run here
+                    self._state.view.update_estimate(now)  # when due (estimate_period_s, new readings)
             except Exception:  # noqa: BLE001 - the review must keep running
                 log.exception("review step failed")
 

@@ -27,8 +27,9 @@ import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
-from groundstation.mapper import MapBuilder
-from groundstation.mapping.colour import GAMMA_SCALE_CPS as GAMMA_RANGE_CPS, height_colours, log_colours
+from groundstation.map_worker import SharedMap
+from groundstation.mapping.colour import GAMMA_SCALE_CPS as GAMMA_RANGE_CPS
+from groundstation.mapping.colour import height_colours, log_colours
 from groundstation.overlays import outline_segments, support_segments, yaw_wxyz
 from robot_agent.description import RobotDescription
 
@@ -49,9 +50,9 @@ def load_urdf(urdf_text: str) -> yourdfpy.URDF:
     return yourdfpy.URDF.load(io.StringIO(urdf_text), build_scene_graph=True, load_meshes=True)
 
 
-def joint_cfg(urdf: yourdfpy.URDF, joints: dict[str, float]) -> np.ndarray:
-    """The actuated-joint vector of ``urdf`` from joint_states positions (missing joints 0)."""
-    return np.array([joints.get(n, 0.0) for n in urdf.actuated_joint_names], dtype=np.float64)
+def joint_cfg(robot: ViserUrdf, joints: dict[str, float]) -> np.ndarray:
+    """The actuated-joint vector of a drawn URDF from joint_states positions (missing joints 0)."""
+    return np.array([joints.get(n, 0.0) for n in robot.get_actuated_joint_names()], dtype=np.float64)
 
 
 def chunk_node_name(key) -> str:
@@ -74,9 +75,9 @@ class ViewSettings:
 class ChunkUploader:
     """Sends dirty map chunks to the browsers within a byte budget per round, oldest first."""
 
-    def __init__(self, scene: viser.SceneApi, mapper: MapBuilder, view: ViewSettings) -> None:
+    def __init__(self, scene: viser.SceneApi, map_view: SharedMap, view: ViewSettings) -> None:
         self.scene = scene
-        self.mapper = mapper
+        self.map = map_view
         self.view = view
         self.pending: OrderedDict = OrderedDict()
         self.nodes: dict = {}
@@ -90,15 +91,26 @@ class ChunkUploader:
             self.pending[k] = None
 
     def redraw_all(self) -> None:
-        self.mark(self.mapper.all_chunks())
+        self.mark(self.map.all_chunks())
+
+    def show_map(self, map_view: SharedMap) -> None:
+        """Draw another map from now on: its chunks are all redrawn, the ones it lacks removed."""
+        self.map = map_view
+        keep = map_view.all_chunks()
+        for key in [k for k in self.nodes if k not in keep]:
+            self.nodes.pop(key).remove()
+            self.points_shown -= self._sizes.pop(key, 0)
+        self.pending.clear()
+        map_view.take_dirty()
+        self.mark(sorted(keep))
 
     def run(self, budget_bytes: int) -> int:
         sent = 0
         while self.pending and sent < budget_bytes:
             key = next(iter(self.pending))
-            got = self.mapper.chunk(key)
+            got = self.map.chunk(key)
             if got is None:
-                break  # the map is busy (an estimate): next round
+                break  # the map is busy: next round
             self.pending.pop(key)
             points, values = got
             sent += self._send(key, points, values)
@@ -125,7 +137,7 @@ class ChunkUploader:
             if old is not None:
                 old.remove()
             return 0
-        size = self.mapper.voxels.chunk_size
+        size = self.map.chunk_size
         origin = np.floor(points[0] / size) * size
         local = (points - origin).astype(np.float16)
         cols = self._colours(points, values)
@@ -146,12 +158,13 @@ class ChunkUploader:
 class SceneView:
     """Owns the server-scoped scene nodes; :meth:`update_*` are called from the render thread."""
 
-    def __init__(self, server: viser.ViserServer, desc: RobotDescription, urdf_text: str, mapper: MapBuilder) -> None:
+    def __init__(self, server: viser.ViserServer, desc: RobotDescription, urdf_text: str,
+                 map_view: SharedMap) -> None:
         self.server = server
         self.scene = server.scene
         self.desc = desc
-        self.mapper = mapper
-        self.view = ViewSettings(point_size=mapper.config.voxel_size)
+        self.map = map_view
+        self.view = ViewSettings(point_size=map_view.config.voxel_size)
         self.scene.set_up_direction("+z")
         self.scene.add_grid("/floor", width=20.0, height=20.0, cell_size=0.5, section_size=1.0,
                             cell_color=(70, 74, 82), section_color=(95, 100, 110), position=(0.0, 0.0, -0.001),
@@ -162,7 +175,7 @@ class SceneView:
         self._overlay_legs: tuple[float, float] | None = None
         self._robot_state: tuple | None = None
         self.drawn_joints: dict[str, float] = {}
-        self.chunks = ChunkUploader(self.scene, mapper, self.view)
+        self.chunks = ChunkUploader(self.scene, map_view, self.view)
         self._trail: list[tuple[float, float]] = []
         self._trail_blocks: list = []
         self._gamma_drawn = 0
@@ -184,11 +197,12 @@ class SceneView:
         self._robot_state = state
         self.robot_frame.position = (x, y, self.desc.geometry.wheel_radius)
         self.robot_frame.wxyz = yaw_wxyz(th)
-        self.urdf.update_cfg(joint_cfg(self.urdf._urdf, joints))  # noqa: SLF001
+        self.urdf.update_cfg(joint_cfg(self.urdf, joints))
         self.drawn_joints = dict(joints)
         self._update_trail(x, y)
         legs = (joints.get("leg_1", 0.0), joints.get("leg_2", 0.0))
-        if self._overlay_legs is None or max(abs(legs[0] - self._overlay_legs[0]), abs(legs[1] - self._overlay_legs[1])) > math.radians(0.5):
+        drawn = self._overlay_legs
+        if drawn is None or max(abs(legs[0] - drawn[0]), abs(legs[1] - drawn[1])) > math.radians(0.5):
             self._overlay_legs = legs
             self._draw_overlays(*legs)
 
@@ -253,19 +267,11 @@ class SceneView:
                 f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0, thickness_units="screen",
                 visible=self.view.show_trail))
 
-    def reset_map(self, mapper: MapBuilder) -> None:
-        """Show another map builder's map (review mode: rebuilt for an earlier time): every chunk
-        is redrawn, chunks it does not have are removed, and the scans and gamma layer restart."""
-        self.mapper = mapper
-        ch = self.chunks
-        ch.mapper = mapper
-        keep = mapper.all_chunks()
-        for key in [k for k in ch.nodes if k not in keep]:
-            ch.nodes.pop(key).remove()
-            ch.points_shown -= ch._sizes.pop(key, 0)  # noqa: SLF001
-        ch.pending.clear()
-        mapper.take_dirty()
-        ch.mark(sorted(keep))
+    def reset_map(self, map_view: SharedMap) -> None:
+        """Show another map (review mode: rebuilt for an earlier time): every chunk is redrawn,
+        chunks it does not have are removed, and the scans and gamma layer restart."""
+        self.map = map_view
+        self.chunks.show_map(map_view)
         for h in self._scan_nodes.values():
             h.remove()
         self._scan_nodes = {}
@@ -289,7 +295,7 @@ class SceneView:
 
     def update_scans(self) -> None:
         for topic in ("scan_front", "scan_top"):
-            live = self.mapper.live_scan(topic)
+            live = self.map.live_scan(topic)
             if live is None or self._scan_stamps.get(topic) == live.stamp or len(live.points) == 0:
                 continue
             self._scan_stamps[topic] = live.stamp
@@ -303,7 +309,7 @@ class SceneView:
             h.visible = visible
 
     def update_map(self, budget_bytes: int) -> int:
-        self.chunks.mark(self.mapper.take_dirty())
+        self.chunks.mark(self.map.take_dirty())
         return self.chunks.run(budget_bytes)
 
     def set_colour_by(self, mode: str) -> None:
@@ -325,7 +331,7 @@ class SceneView:
     def update_gamma(self) -> None:
         block = self._gamma_drawn // GAMMA_BLOCK
         start = block * GAMMA_BLOCK
-        pos, bore, rates = self.mapper.gamma_since(start)
+        pos, bore, rates = self.map.gamma_since(start)
         if len(rates) == 0 or start + len(rates) == self._gamma_drawn:
             return
         while len(rates) > 0:
@@ -345,10 +351,11 @@ class SceneView:
             block += 1
 
     def update_estimate(self) -> None:
-        est = self.mapper.estimate
-        if est is None or self.mapper.estimate_seq == self._estimate_seq:
+        seq = self.map.estimate_seq  # before the estimate: a newer one than seq is only drawn twice
+        est = self.map.estimate
+        if est is None or seq == self._estimate_seq:
             return
-        self._estimate_seq = self.mapper.estimate_seq
+        self._estimate_seq = seq
         p = tuple(float(v) for v in est.position)
         std = np.maximum(np.asarray(est.std_xyz, dtype=np.float64), 0.01)
         vis = self.view.show_gamma
@@ -387,9 +394,9 @@ class SceneView:
             self.goal_node = None
 
     def update_goal(self, pose: tuple[float, float, float] | None) -> None:
-        if self.goal_node is not None and pose is not None:
-            if math.hypot(pose[0] - self._goal_xy[0], pose[1] - self._goal_xy[1]) < 0.05:
-                self.clear_goal()
+        if (self.goal_node is not None and pose is not None
+                and math.hypot(pose[0] - self._goal_xy[0], pose[1] - self._goal_xy[1]) < 0.05):
+            self.clear_goal()
 
 
 def _activity(bq: float) -> str:

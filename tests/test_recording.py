@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -15,7 +14,7 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader as RosbagsReader
 
 from groundstation.recording.live import NamespaceRecorder
-from groundstation.recording.reader import MissionFileError, inspect, read_messages, repair
+from groundstation.recording.reader import MissionFileError, inspect, read_messages
 from groundstation.recording.writer import MissionMetadata, MissionRecorder
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import Agent

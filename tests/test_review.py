@@ -121,22 +121,22 @@ def test_seek_back_then_forward_gives_the_straight_map(desc, mission):
     try:
         t = 0.8 * straight.duration
         straight.seek(t)
-        n = straight.mapper.stats.voxels
-        assert n > 1000 and straight.mapper.stats.scans_placed > 50
+        n = straight.map_view.stats.voxels
+        assert n > 1000 and straight.map_view.stats.scans_placed > 50
         jumpy.seek(straight.duration)
         gen = jumpy.map_generation
         jumpy.seek(0.3 * t)  # back: rebuilt
         assert jumpy._keyframes  # noqa: SLF001
         assert jumpy.map_generation == gen + 1
-        assert jumpy.mapper.stats.voxels < n
+        assert jumpy.map_view.stats.voxels < n
         for step in (0.5, 0.7, 1.0):  # forward in steps: fed on
             jumpy.seek(step * t)
         assert jumpy.map_generation == gen + 1
         jumpy.seek(0.75 * t)
         jumpy.seek(t)  # back from a snapshot, then forward
-        assert jumpy.mapper.stats.voxels == n
-        assert jumpy.mapper.stats.scans_placed == straight.mapper.stats.scans_placed
-        assert set(jumpy.mapper.all_chunks()) == set(straight.mapper.all_chunks())
+        assert jumpy.map_view.stats.voxels == n
+        assert jumpy.map_view.stats.scans_placed == straight.map_view.stats.scans_placed
+        assert set(jumpy.map_view.all_chunks()) == set(straight.map_view.all_chunks())
         assert jumpy.last_rebuild_s < 2.0
     finally:
         straight.close()
@@ -168,7 +168,7 @@ def test_truncated_and_bad_files(desc, mission, tmp_path):
     replay = open_replay(cut, desc, progress=None)
     try:
         assert not replay.report.complete
-        assert replay.load_notices and "Recording truncated" == replay.load_notices[0].title
+        assert replay.load_notices and replay.load_notices[0].title == "Recording truncated"
         assert 0.5 < replay.duration < MissionReplay(mission, desc, progress=None).duration
     finally:
         replay.close()

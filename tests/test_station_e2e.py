@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 from groundstation.recording.reader import inspect
-
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
@@ -254,7 +253,8 @@ def test_after_stopping_the_leg_change_applies_and_drawn_legs_move(pilot, robot)
     wait_until(lambda: "accepted" in robot.outcomes("cmd_legs")[-1:], 10, "cmd_legs accepted")
     # 20 s: the simulated clock runs slower than real time while Chromium renders in software.
     try:
-        wait_until(lambda: abs(robot.leg("leg_1") - 70 * DEG) < 1.5 * DEG and abs(robot.leg("leg_2") + 70 * DEG) < 1.5 * DEG,
+        wait_until(lambda: abs(robot.leg("leg_1") - 70 * DEG) < 1.5 * DEG
+                   and abs(robot.leg("leg_2") + 70 * DEG) < 1.5 * DEG,
                    20, "joint_states legs at the trapezoid (70, -70) deg")
     except AssertionError as exc:
         legs = (robot.leg("leg_1") / DEG, robot.leg("leg_2") / DEG)
@@ -298,7 +298,8 @@ def test_a_second_browser_cannot_drive(browser, demo, pilot, robot):
         for target in (observer.get_by_role("button", name="Take control", exact=True),
                        observer.get_by_label("Drive enabled"), observer.get_by_label("vx (m/s)"),
                        observer.get_by_role("button", name="Hold to drive", exact=True)):
-            target.evaluate("e => { e.disabled = false; e.removeAttribute('disabled'); e.removeAttribute('data-disabled'); }")
+            target.evaluate("e => { e.disabled = false; e.removeAttribute('disabled'); "
+                            "e.removeAttribute('data-disabled'); }")
         for target in (observer.get_by_label("Drive enabled"),
                        observer.get_by_role("button", name="Hold to drive", exact=True),
                        observer.get_by_role("button", name="Take control", exact=True)):
@@ -320,6 +321,7 @@ def test_the_pilot_closing_the_browser_stops_the_robot(pilot, robot):
     except AssertionError:
         st = robot.status
         raise AssertionError(f"not driving: mode {st.mode}, last {st.last_command} {st.last_outcome}, "
-                             f"checked {pilot.get_by_label('Drive enabled').is_checked()}, vx {pilot.get_by_label('vx (m/s)').input_value()}") from None
+                             f"checked {pilot.get_by_label('Drive enabled').is_checked()}, "
+                             f"vx {pilot.get_by_label('vx (m/s)').input_value()}") from None
     pilot.context.close()
     wait_until(lambda: robot.speed() < 0.01, 3, "the robot to stop when its pilot's browser closed")

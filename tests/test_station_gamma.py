@@ -90,8 +90,8 @@ def test_layer_is_a_bounded_ring_oldest_first():
 def test_reading_from_a_gamma_counts_message(desc):
     t = frames.base_in_odom(desc, 1.0, 2.0, 0.7) @ frames.gamma_in_base(desc, 0.3, -0.4, 0.2)
     q = frames.quaternion_xyzw(t[:3, :3])
-    msg = m.decode(m.encode(m.gamma_counts(12.5, 17, 0.1, 0.0998, 170.3, m.pose(*t[:3, 3], orientation=m.quaternion(*q)), 30.0)),
-                   m.GAMMA_COUNTS)
+    pose = m.pose(*t[:3, 3], orientation=m.quaternion(*q))
+    msg = m.decode(m.encode(m.gamma_counts(12.5, 17, 0.1, 0.0998, 170.3, pose, 30.0)), m.GAMMA_COUNTS)
     r = m.read_gamma_counts(msg)
     assert (r.stamp, r.counts, r.live_time_s, r.interval_s) == pytest.approx((12.5, 17, 0.0998, 0.1))
     assert r.position == pytest.approx(t[:3, 3])
@@ -140,7 +140,7 @@ def test_estimates_the_source_position_activity_and_region(desc):
     assert est is not None
     assert np.linalg.norm(est.position - SOURCE) < 0.3
     assert 1 / 1.5 < est.activity_bq / activity < 1.5
-    assert np.all(est.region_min <= SOURCE) and np.all(SOURCE <= est.region_max)  # the 95 % region holds it
+    assert np.all(est.region_min <= SOURCE) and np.all(est.region_max >= SOURCE)  # the 95 % region holds it
     d = np.linalg.norm(est.region_points - SOURCE, axis=1)
     assert d.min() <= est.spacing_m * math.sqrt(3) / 2 + 1e-9  # a region candidate next to the truth
     assert est.region_count == len(est.region_points) <= 500
@@ -183,5 +183,5 @@ def test_estimate_is_fast_for_2000_readings_over_a_20k_lattice(desc):
     estimator = SourceEstimator(desc)
     lo, hi = estimator.volume(layer.arrays(), vm)
     assert 15_000 < grid_count(lo, hi, estimator.spacing) <= estimator.max_candidates
-    best = min((estimator.estimate(layer, vm, max_readings=2000).elapsed_s for _ in range(3)))
+    best = min(estimator.estimate(layer, vm, max_readings=2000).elapsed_s for _ in range(3))
     assert best < 0.5, f"{best * 1e3:.0f} ms"  # ~0.1-0.2 s on an idle core; generous for a shared machine

@@ -406,5 +406,28 @@ def test_scan_message_is_placed_at_its_stamp(desc):
     # beam 0 (-0.1 rad, 1 m) and beam 3 (+0.2 rad, 2 m); inf and the too-near 0.01 m are not points
     local = np.array([[math.cos(-0.1), math.sin(-0.1), 0.0, 1.0], [2 * math.cos(0.2), 2 * math.sin(0.2), 0.0, 1.0]])
     assert p == pytest.approx((local @ t.T)[:, :3], abs=1e-6)  # ranges are float32 on the wire
-    msg_late = m.decode(m.encode(m.laser_scan(9.0, "lidar_front", -0.1, 0.1, ranges, 0.02, 5.6)), "sensor_msgs/msg/LaserScan")
+    msg_late = m.decode(m.encode(m.laser_scan(9.0, "lidar_front", -0.1, 0.1, ranges, 0.02, 5.6)),
+                        "sensor_msgs/msg/LaserScan")
     assert scan_message_points(msg_late, pb) is None
+
+
+def test_mission_map_places_a_scan_once_its_pose_is_known(desc):
+    """A scan newer than the last pose waits: offline until the pose comes (or the end of the file),
+    live for POSE_WAIT_S after it arrived; then it is placed at its stamp."""
+    from groundstation.mapping.mission_map import POSE_WAIT_S, MissionMap, PendingScan
+
+    joints = {"leg_2": 0.0, "arm_lift": 0.0, "pan": 0.0, "tilt": 0.0}
+    mm = MissionMap(desc)
+    ranges = np.full(8, 1.5, dtype=np.float32)
+    for stamp in (1.0, 2.0):
+        mm.add_scan(PendingScan("scan_front", stamp, ranges, -0.2, 0.05, 0.05, 5.0, arrived=10.0))
+    for i in range(3):
+        mm.add_odom(0.9 + 0.05 * i, 0.1 * i, 0.0, 0.0)
+        mm.add_joints(0.9 + 0.05 * i, joints)
+    assert mm.insert_ready_scans() == 1  # the scan at 1.0 s; the one at 2.0 s waits for its pose
+    assert mm.stats.scans_placed == 1 and mm.stats.queue_len == 1
+    assert mm.live_scan("scan_front").stamp == 1.0 and len(mm.live_scan("scan_front").points) == 8
+    assert mm.take_dirty() == mm.all_chunks() != set()
+    assert mm.insert_ready_scans(now=10.0 + POSE_WAIT_S / 2) == 0  # live, still waiting
+    assert mm.insert_ready_scans(now=10.0 + POSE_WAIT_S) == 1  # waited long enough: no pose that far on
+    assert mm.stats.scans_unplaced == 1 and mm.stats.queue_len == 0 and not mm.take_dirty()

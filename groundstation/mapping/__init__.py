@@ -5,12 +5,16 @@
 - :mod:`.voxels`: a sparse, chunked voxel map that reports which chunks changed.
 - :mod:`.colour`: colour maps (height, log gamma rate) as small built-in tables.
 - :mod:`.gamma`: gamma readings and a maximum-likelihood single point-source estimator.
+- :mod:`.mission_map`: all of the above as one mission's map, fed one telemetry message at a time
+  (the live view, review and export all build theirs with it).
 
-None of these classes lock: the caller (the app) owns them from one thread, or locks around them.
+None of these classes lock: the caller owns them from one thread, or locks around them
+(:mod:`groundstation.map_worker`).
 """
 
 from groundstation.mapping.colour import ColourStop, gamma_colour_scale, height_colours, log_colours
 from groundstation.mapping.gamma import GammaArrays, GammaLayer, GammaReading, SourceEstimate, SourceEstimator
+from groundstation.mapping.mission_map import LiveScan, MapConfig, MapStats, MissionMap, PendingScan
 from groundstation.mapping.poses import PoseBuffer
 from groundstation.mapping.scans import scan_message_points, scan_points
 from groundstation.mapping.voxels import VoxelMap
@@ -20,6 +24,11 @@ __all__ = [
     "GammaArrays",
     "GammaLayer",
     "GammaReading",
+    "LiveScan",
+    "MapConfig",
+    "MapStats",
+    "MissionMap",
+    "PendingScan",
     "PoseBuffer",
     "SourceEstimate",
     "SourceEstimator",

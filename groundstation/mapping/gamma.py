@@ -422,7 +422,8 @@ class SourceEstimator:
 
     # -- the estimate -------------------------------------------------------------------------
 
-    def estimate(self, layer: GammaLayer, voxel_map: Any | None = None, max_readings: int = 2000) -> SourceEstimate | None:
+    def estimate(self, layer: GammaLayer, voxel_map: Any | None = None,
+                 max_readings: int = 2000) -> SourceEstimate | None:
         """The best single source from the layer's readings (a GammaLayer, or GammaArrays), or
         None (module doc). ``voxel_map`` is read for its bounds() only (a VoxelMap, or anything
         with that method), so it may run outside the map's lock on a copy of the bounds."""

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import os
 import struct
-
-import zstandard
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -75,7 +74,8 @@ def read_messages(path: Path, report: ReadReport | None = None,
                 record = next(records)
             except StopIteration:
                 break
-            except (McapError, struct.error, zstandard.ZstdError, ValueError, EOFError, OSError, IndexError, KeyError) as exc:
+            except (McapError, struct.error, zstandard.ZstdError, ValueError, EOFError, OSError, IndexError,
+                    KeyError) as exc:
                 if first:
                     raise MissionFileError(f"{path}: not an MCAP file ({type(exc).__name__})") from None
                 report.error = _why(exc, stream, path)
@@ -148,7 +148,7 @@ def repair(path: Path, out: Path | None = None) -> ReadReport:
             elif isinstance(record, Attachment):
                 w.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
 
-        for msg in read_messages(path, report, on_record=copy):
+        for _msg in read_messages(path, report, on_record=copy):
             pass
         # Second pass for the messages: channels must be registered before their messages.
         for cid, ch in channels.items():
@@ -157,12 +157,10 @@ def repair(path: Path, out: Path | None = None) -> ReadReport:
                 new_schema[s.id] = w.register_schema(s.name, s.encoding, s.data)
             new_channel[cid] = w.register_channel(ch.topic, ch.message_encoding, new_schema.get(ch.schema_id, 0),
                                                   dict(ch.metadata))
-        seq = 0
         replay = ReadReport(path)
         topic_channel = {ch.topic: cid for cid, ch in channels.items()}
-        for msg in read_messages(path, replay):
+        for seq, msg in enumerate(read_messages(path, replay)):
             w.add_message(new_channel[topic_channel[msg.topic]], msg.log_time_ns, msg.data, msg.publish_time_ns, seq)
-            seq += 1
         if "mission_end" not in report.metadata:
             w.add_metadata("mission_end", {"repaired": "true", "messages": str(report.messages),
                                            "reason": report.error or "finished without an end record"})

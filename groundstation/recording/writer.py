@@ -39,7 +39,7 @@ class MissionMetadata:
     operator: str = ""
     site: str = ""
     namespace: str = "mirrax"
-    started: str = field(default_factory=lambda: dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+    started: str = field(default_factory=lambda: dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
     robot_description: str = ""  # URDF
     description_toml: str = ""
 
@@ -120,7 +120,7 @@ class MissionRecorder:
         self.flush_interval_s = flush_interval_s
         self.rotate_bytes = rotate_bytes
         self.rotate_s = rotate_s
-        stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         if directory:
             out.mkdir(parents=True, exist_ok=True)
             self._base = out / f"mission-{stamp}"
@@ -154,7 +154,8 @@ class MissionRecorder:
     def path(self) -> Path:
         return self._file.path
 
-    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None, publish_time_ns: int | None = None) -> None:
+    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None,
+              publish_time_ns: int | None = None) -> None:
         """Record one message of ``topic`` (a name of the wire key table) with its raw CDR bytes."""
         t = TOPICS.get(topic)
         if t is None:
@@ -181,7 +182,7 @@ class MissionRecorder:
             self._file = self._open()
 
     def _end_record(self) -> dict[str, str]:
-        return {"end": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "messages": str(self.messages)}
+        return {"end": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "messages": str(self.messages)}
 
     def _flush_loop(self) -> None:
         while not self._stop.wait(self.flush_interval_s / 2):

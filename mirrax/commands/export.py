@@ -17,13 +17,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--voxel", type=float, default=0.02, metavar="M", help="voxel size in metres (default 0.02)")
     p.add_argument("--color", choices=("height", "gamma"), default="height", help="point colours (default height)")
     p.add_argument("--remove-outliers", action="store_true", help="statistical outlier removal (open3d)")
-    p.add_argument("--gamma", type=Path, default=None, metavar="OUT.csv", help="every gamma reading and the source estimate")
+    p.add_argument("--gamma", type=Path, default=None, metavar="OUT.csv",
+                   help="every gamma reading and the source estimate")
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.export import ExportError, map_arrays, rebuild_map, write_cloud, write_gamma_csv
+    from groundstation.export import (
+        ExportError,
+        map_arrays,
+        rebuild_map,
+        source_estimate,
+        write_cloud,
+        write_gamma_csv,
+    )
     from groundstation.recording.reader import MissionFileError
     from robot_agent.description import DescriptionError, load_description
 
@@ -57,20 +65,21 @@ def run(args: argparse.Namespace) -> int:
     if not report.complete:
         print(f"mirrax export: {args.file} is truncated ({report.error}); exporting the {report.messages} "
               "messages that could be read", file=sys.stderr)
-    stats = rebuilt.builder.stats
+    mission_map = rebuilt.mission_map
+    stats = mission_map.stats
     print(f"mission {rebuilt.duration_s:.1f} s: {stats.scans_placed} scans placed "
-          f"({stats.scans_unplaced} without a pose), {len(rebuilt.builder.voxels)} voxels of {args.voxel} m, "
-          f"{len(rebuilt.builder.gamma)} gamma readings")
+          f"({stats.scans_unplaced} without a pose), {len(mission_map.voxels)} voxels of {args.voxel} m, "
+          f"{len(mission_map.gamma)} gamma readings")
     try:
         if args.cloud is not None:
-            pts, vals = map_arrays(rebuilt.builder)
+            pts, vals = map_arrays(mission_map)
             n = write_cloud(args.cloud, pts, vals, args.color, args.remove_outliers)
             print(f"wrote {args.cloud}: {n} points, coloured by {args.color}"
                   + (f" ({len(pts) - n} outliers removed)" if args.remove_outliers else ""))
         if args.gamma is not None:
             print("estimating the source ...", file=sys.stderr)
-            estimate = rebuilt.builder.estimator.estimate(rebuilt.builder.gamma, rebuilt.builder.voxels)
-            n = write_gamma_csv(args.gamma, rebuilt.builder, estimate)
+            estimate = source_estimate(mission_map)
+            n = write_gamma_csv(args.gamma, mission_map, estimate)
             print(f"wrote {args.gamma}: {n} readings; source estimate "
                   + ("none" if estimate is None else "at ({:.2f}, {:.2f}, {:.2f}) m".format(*estimate.position)))
     except ExportError as exc:

@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def repair(path: Path) -> int:
-    from groundstation.recording.reader import MissionFileError, inspect, repair as do_repair
+    from groundstation.recording.reader import MissionFileError, inspect
+    from groundstation.recording.reader import repair as do_repair
 
     if not path.exists():
         raise CommandError(f"{path}: no such file")

@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def map_config(args: argparse.Namespace):
-    from groundstation.mapper import MapConfig
+    from groundstation.mapping.mission_map import MapConfig
 
     if not 0.005 <= args.voxel_size <= 0.5:
         raise CommandError(f"--voxel-size must be in [0.005, 0.5] m, got {args.voxel_size}")
@@ -44,20 +44,23 @@ def map_config(args: argparse.Namespace):
 
 
 def start_station(args: argparse.Namespace, options, desc):
-    """Start the link and the web app (shared with ``mirrax demo``); returns (link, app)."""
+    """Start the link, the recording and the web app with its map (shared with ``mirrax demo``);
+    returns (link, app, recording), recording None with ``--no-record``."""
     from groundstation.app import StationApp
     from groundstation.link import RobotLink
     from robot_agent.wire.session import SessionError
 
     if not 0 <= args.port <= 65535:
         raise CommandError(f"--port must be in [0, 65535], got {args.port}")
-    link = RobotLink(options, args.ns, desc, map_config=map_config(args))
+    link = RobotLink(options, args.ns, desc)
+    # The app subscribes its map to the link's telemetry: made before the link starts, it misses nothing.
+    app = StationApp(desc, link, map_config=map_config(args), host=args.host, port=args.port,
+                     gamepad=not args.no_gamepad)
     try:
         link.start()
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     recording = None if args.no_record else start_recording(args, link)
-    app = StationApp(desc, link, host=args.host, port=args.port, gamepad=not args.no_gamepad)
     try:
         app.start()
     except OSError as exc:

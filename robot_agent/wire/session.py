@@ -47,7 +47,8 @@ from typing import Any, Literal
 import zenoh
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
-from .keys import DEFAULT_NAMESPACE, Direction, Topic, topic as lookup_topic, validate_namespace
+from .keys import DEFAULT_NAMESPACE, Direction, Topic, validate_namespace
+from .keys import topic as lookup_topic
 from .messages import WireError, decode, encode, msgtype_of
 
 log = logging.getLogger(__name__)
@@ -216,7 +217,11 @@ def _qos(t: Topic) -> dict[str, Any]:
     # Robot data must never stall the robot's loop: drop under congestion. Operator commands are
     # few and matter: block rather than drop. The e-stop goes first.
     if t.name == "estop":
-        return {"congestion_control": zenoh.CongestionControl.BLOCK, "priority": zenoh.Priority.REAL_TIME, "express": True}
+        return {
+            "congestion_control": zenoh.CongestionControl.BLOCK,
+            "priority": zenoh.Priority.REAL_TIME,
+            "express": True,
+        }
     if t.direction is Direction.OPERATOR_TO_ROBOT:
         return {"congestion_control": zenoh.CongestionControl.BLOCK, "priority": zenoh.Priority.INTERACTIVE_HIGH}
     return {"congestion_control": zenoh.CongestionControl.DROP, "priority": zenoh.Priority.DATA}
@@ -396,6 +401,11 @@ class Bus:
     def key(self, topic: str) -> str:
         lookup_topic(topic)
         return f"{self.namespace}/{topic}"
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` was called."""
+        return self._closed
 
     # -- internals ------------------------------------------------------------------------------
 

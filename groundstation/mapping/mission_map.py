@@ -1,0 +1,318 @@
+"""The mission map: what the station builds from the robot's telemetry, fed one message at a time.
+
+Frames and units: points, poses and detector positions in odom (m, z up); stamps are the robot's
+header stamps (s); ``now`` and ``arrived`` are the station's monotonic clock (s); gamma rates are
+dead-time corrected counts / live time (counts/s).
+
+:class:`MissionMap` is pure: no threads, no locks, no clock of its own. The live station's worker
+(:mod:`groundstation.map_worker`), the review timeline and the export feed it the same way:
+
+- :meth:`~MissionMap.add_message` (or the typed ``add_odom``, ``add_joints``, ``add_scan``,
+  ``add_gamma``): poses go into the PoseBuffer, gamma readings into the GammaLayer at once;
+  a scan waits (at most ``scan_queue`` of them, the oldest dropped and counted) until its pose is
+  known;
+- :meth:`~MissionMap.insert_ready_scans`: places each waiting scan once odom and joints bracket its
+  stamp, so that it lands the same live, in an export and in review whatever order and batching
+  the messages came in. Live (``now`` given), a scan gives up waiting after ``POSE_WAIT_S`` and
+  is placed with what there is; offline (no ``now``) it waits until ``final``;
+- :meth:`~MissionMap.update_estimate`: the source estimate, now and then (``estimate_period_s``,
+  and only when new readings came). :meth:`~MissionMap.begin_estimate` and
+  :meth:`~MissionMap.finish_estimate` split it for a caller that runs the slow middle elsewhere.
+
+The top LiDAR's points carry the gamma rate seen looking at them (the "gamma" colouring): the
+reading nearest the scan's stamp, for the points inside the collimator's cone. Copy a map with
+``copy.deepcopy`` (review keeps copies as keyframes).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from groundstation.mapping.gamma import GammaArrays, GammaLayer, GammaReading, SourceEstimate, SourceEstimator
+from groundstation.mapping.poses import PoseBuffer
+from groundstation.mapping.scans import scan_points
+from groundstation.mapping.voxels import ChunkKey, VoxelMap
+from robot_agent.description import RobotDescription
+from robot_agent.wire import messages as m
+
+SCAN_FRAMES = {"scan_front": "lidar_front", "scan_top": "lidar_top"}
+# A live scan whose pose is not known yet (newer than the last odom) waits this long for it (s).
+POSE_WAIT_S = 0.3
+MIN_ESTIMATE_READINGS = 10
+GAMMA_MATCH_S = 0.5  # a scan takes the rate of the reading nearest its stamp, if this close
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    voxel_size: float = 0.02
+    chunk_size: float = 1.0
+    max_voxels: int = 5_000_000
+    scan_queue: int = 400  # 10 s of the top LiDAR at 40 Hz
+    estimate_period_s: float = 2.0
+    pose_horizon_s: float = 10.0
+    gamma_capacity: int = 20_000  # readings kept (33 min at 10 Hz); the estimator uses the newest
+
+
+@dataclass(frozen=True, slots=True)
+class PendingScan:
+    """A LaserScan waiting for the pose at its stamp."""
+
+    topic: str
+    stamp: float
+    ranges: np.ndarray
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    arrived: float = math.inf  # station clock; inf: offline, waits for its pose until final
+
+
+@dataclass
+class MapStats:
+    scans_in: int = 0
+    scans_placed: int = 0
+    scans_dropped: int = 0  # the queue was full: the oldest went
+    scans_unplaced: int = 0  # no pose at the scan's stamp
+    points_in: int = 0
+    gamma_readings: int = 0
+    queue_len: int = 0  # scans waiting for their pose
+    worker_ms: float = 0.0  # mean time to place and insert one scan
+    estimate_ms: float = 0.0
+    voxels: int = 0
+    memory_bytes: int = 0
+    messages_dropped: int = 0  # the live worker's inbox was full (set by the worker)
+
+
+@dataclass(frozen=True, slots=True)
+class LiveScan:
+    topic: str
+    stamp: float
+    points: np.ndarray  # (N, 3) float32 in odom
+
+
+@dataclass
+class GammaTrack:
+    """Drawing data of every gamma reading: detector position, boresight, dead-time corrected rate."""
+
+    positions: list[np.ndarray] = field(default_factory=list)
+    boresights: list[np.ndarray] = field(default_factory=list)
+    rates: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class _Bounds:
+    """Stands in for the voxel map: the estimator asks it for bounds() only."""
+
+    value: tuple[np.ndarray, np.ndarray] | None
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return self.value
+
+
+@dataclass(slots=True)
+class EstimateJob:
+    """One source estimate's inputs, copied out of the map, so that it can run away from it (the
+    live worker runs it outside its lock: it takes 0.1-0.5 s). :meth:`run` fills ``result``."""
+
+    estimator: SourceEstimator
+    readings: GammaArrays
+    bounds: tuple[np.ndarray, np.ndarray] | None
+    result: SourceEstimate | None = None
+    elapsed_s: float = 0.0
+
+    def run(self) -> EstimateJob:
+        t0 = time.perf_counter()
+        self.result = self.estimator.estimate(self.readings, _Bounds(self.bounds))
+        self.elapsed_s = time.perf_counter() - t0
+        return self
+
+
+class MissionMap:
+    """Poses, the voxel map, the gamma layer and the source estimate of one mission (module doc)."""
+
+    def __init__(self, desc: RobotDescription, config: MapConfig | None = None) -> None:
+        self.desc = desc
+        self.config = config or MapConfig()
+        c = self.config
+        self.poses = PoseBuffer(desc, horizon_s=c.pose_horizon_s)
+        self.voxels = VoxelMap(voxel_size=c.voxel_size, chunk_size=c.chunk_size, max_voxels=c.max_voxels)
+        self.gamma = GammaLayer(capacity=c.gamma_capacity)
+        self.estimator = SourceEstimator(desc)
+        self.track = GammaTrack()
+        self.estimate: SourceEstimate | None = None
+        self.estimate_seq = 0  # bumped on every new estimate
+        self.stats = MapStats()
+        self.live_scans: dict[str, LiveScan] = {}  # the latest placed scan of each LiDAR
+        self._pending: deque[PendingScan] = deque()
+        self._recent_gamma: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque(maxlen=20)
+        self._scan_times: deque[float] = deque(maxlen=200)
+        self._readings_at_estimate = 0
+        self._last_estimate = -math.inf
+        self._cone_cos = float(np.cos(np.radians(desc.sensors.gamma.collimator_fwhm_deg / 2)))
+
+    # -- input ----------------------------------------------------------------------------------
+
+    def add_message(self, topic: str, msg: Any, arrived: float | None = None) -> None:
+        """One decoded telemetry message (live, or replayed from a mission file): the one path by
+        which odom, joint_states, scans and gamma reach the map; other topics are ignored.
+        ``arrived``: when the station received it (live scans give up waiting for their pose
+        POSE_WAIT_S after it); None offline."""
+        if topic == "odom":
+            self.add_odom(m.header_stamp_s(msg), *m.odometry_to_pose2d(msg))
+        elif topic == "joint_states":
+            self.add_joints(m.header_stamp_s(msg), m.joint_positions(msg))
+        elif topic in SCAN_FRAMES:
+            self.add_scan(PendingScan(topic, m.header_stamp_s(msg), np.asarray(msg.ranges, dtype=np.float32),
+                                      msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max,
+                                      math.inf if arrived is None else arrived))
+        elif topic == "gamma":
+            self.add_gamma(m.read_gamma_counts(msg))
+
+    def add_odom(self, stamp: float, x: float, y: float, theta: float) -> None:
+        self.poses.add_odom(stamp, x, y, theta)
+
+    def add_joints(self, stamp: float, positions: dict[str, float]) -> None:
+        self.poses.add_joints(stamp, positions)
+
+    def add_scan(self, scan: PendingScan) -> None:
+        """Queue a scan for :meth:`insert_ready_scans`; a full queue drops its oldest."""
+        self.stats.scans_in += 1
+        if len(self._pending) >= self.config.scan_queue:
+            self._pending.popleft()
+            self.stats.scans_dropped += 1
+        self._pending.append(scan)
+        self.stats.queue_len = len(self._pending)
+
+    def add_gamma(self, reading: GammaReading) -> None:
+        self.gamma.append(reading)
+        rate = reading.counts / reading.live_time_s if reading.live_time_s > 0 else 0.0
+        position = np.asarray(reading.position, dtype=np.float64)
+        boresight = np.asarray(reading.boresight, dtype=np.float64)
+        self._recent_gamma.append((reading.stamp, position, boresight, float(rate)))
+        self.track.positions.append(position)
+        self.track.boresights.append(boresight)
+        self.track.rates.append(float(rate))
+        self.stats.gamma_readings += 1
+
+    # -- placing scans --------------------------------------------------------------------------
+
+    def insert_next_scan(self, now: float | None = None, *, final: bool = False) -> bool:
+        """Place the oldest waiting scan if its pose is known (or, live, it has waited long enough;
+        or ``final``). False when there is none, or it must wait on."""
+        if not self._pending:
+            return False
+        scan = self._pending[0]
+        covered = self.poses.covered_until
+        unknown = not final and (covered is None or scan.stamp > covered)
+        if unknown and (now is None or now - scan.arrived < POSE_WAIT_S):
+            return False  # the pose at this stamp has not arrived yet (live: not for long)
+        t0 = time.perf_counter()
+        self._pending.popleft()
+        self.stats.queue_len = len(self._pending)
+        pose = self.poses.sensor_at(SCAN_FRAMES[scan.topic], scan.stamp)
+        if pose is None:
+            self.stats.scans_unplaced += 1
+            return True
+        pts = scan_points(scan.ranges, scan.angle_min, scan.angle_increment, pose,
+                          range_min=scan.range_min, range_max=scan.range_max)
+        values = self._gamma_values(scan, pts) if scan.topic == "scan_top" else None
+        self.voxels.insert(pts, values)
+        self.live_scans[scan.topic] = LiveScan(scan.topic, scan.stamp, pts.astype(np.float32))
+        st = self.stats
+        st.voxels = len(self.voxels)
+        st.memory_bytes = int(self.voxels.memory_bytes())
+        st.scans_placed += 1
+        st.points_in += len(pts)
+        self._scan_times.append(time.perf_counter() - t0)
+        st.worker_ms = 1e3 * float(np.mean(self._scan_times))
+        return True
+
+    def insert_ready_scans(self, now: float | None = None, *, final: bool = False) -> int:
+        """Place every waiting scan that :meth:`insert_next_scan` would, in order; how many went.
+        Offline, call it after each odom (and with ``final`` at the end of the file)."""
+        n = 0
+        while self.insert_next_scan(now, final=final):
+            n += 1
+        return n
+
+    def _gamma_values(self, scan: PendingScan, pts: np.ndarray) -> np.ndarray | None:
+        """The gamma rate seen when looking at each point: the reading nearest the scan's stamp,
+        for the points inside the collimator's cone (half the FWHM off the boresight); NaN for
+        the others. The detector sits beside the top LiDAR and looks along its scan plane."""
+        recent = self._recent_gamma
+        if not recent or len(pts) == 0:
+            return None
+        stamp, position, boresight, rate = min(recent, key=lambda r: abs(r[0] - scan.stamp))
+        if abs(stamp - scan.stamp) > GAMMA_MATCH_S:
+            return None
+        d = pts - position
+        norm = np.linalg.norm(d, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = (d @ boresight) / norm
+        inside = cos >= self._cone_cos
+        if not inside.any():
+            return None
+        return np.where(inside, rate, np.nan)
+
+    # -- the source estimate --------------------------------------------------------------------
+
+    def begin_estimate(self, now: float, *, force: bool = False) -> EstimateJob | None:
+        """The next estimate's inputs, if one is due: MIN_ESTIMATE_READINGS readings, new ones
+        since the last, and ``estimate_period_s`` since it (``force``: due now)."""
+        n = self.stats.gamma_readings
+        if not force and (n < MIN_ESTIMATE_READINGS or n == self._readings_at_estimate
+                          or now - self._last_estimate < self.config.estimate_period_s):
+            return None
+        self._last_estimate = now
+        self._readings_at_estimate = n
+        return EstimateJob(self.estimator, self.gamma.arrays(), self.voxels.bounds())
+
+    def finish_estimate(self, job: EstimateJob) -> bool:
+        """Take a job's result; True if it gave an estimate (which replaces the last)."""
+        self.stats.estimate_ms = 1e3 * job.elapsed_s
+        if job.result is None:
+            return False
+        self.estimate = job.result
+        self.estimate_seq += 1
+        return True
+
+    def update_estimate(self, now: float, *, force: bool = False) -> bool:
+        """The estimate step, in the caller's thread, if due; True if there is a new estimate."""
+        job = self.begin_estimate(now, force=force)
+        return job is not None and self.finish_estimate(job.run())
+
+    # -- queries --------------------------------------------------------------------------------
+
+    @property
+    def chunk_size(self) -> float:
+        """The voxel map's effective chunk edge (m): a whole number of voxels."""
+        return self.voxels.chunk_size
+
+    def chunk(self, key: ChunkKey) -> tuple[np.ndarray, np.ndarray | None]:
+        """(voxel centres (N, 3) float32, gamma values (N,) or None) of one chunk; empty: removed."""
+        return self.voxels.chunk_points(key), self.voxels.chunk_values(key)
+
+    def take_dirty(self) -> set[ChunkKey]:
+        """Chunk keys changed since the last call (evicted ones included: their chunk is empty)."""
+        return self.voxels.take_dirty()
+
+    def all_chunks(self) -> set[ChunkKey]:
+        """Every chunk key the map holds (to redraw the whole map, e.g. on a colour change)."""
+        return set(self.voxels.chunk_keys())
+
+    def live_scan(self, topic: str) -> LiveScan | None:
+        return self.live_scans.get(topic)
+
+    def gamma_since(self, start: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions, boresights, rates) of the readings from index ``start`` on."""
+        t = self.track
+        n = len(t.rates)
+        if start >= n:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+        return np.array(t.positions[start:n]), np.array(t.boresights[start:n]), np.array(t.rates[start:n])
