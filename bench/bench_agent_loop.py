@@ -33,7 +33,7 @@ def main() -> None:
     received = {"n": 0}
     for topic in ("odom", "joint_states", "tf", "scan_front", "scan_top", "gamma", "status"):
         client.subscribe(topic, lambda _m, _r: received.__setitem__("n", received["n"] + 1))
-    agent = Agent(desc, sim.bus, clock, wire=wire, sim=sim)
+    agent = Agent(desc, sim.robot, clock, wire=wire)
     starts: list[float] = []
     durations: list[float] = []
     tick = agent.tick
@@ -57,9 +57,11 @@ def main() -> None:
     k = np.round((np.array(starts[10:]) - starts[10]) / (target / 1e3))
     late = (np.array(starts[10:]) - starts[10] - k * target / 1e3) * 1e3
     late -= np.percentile(late, 1)  # the schedule's phase is unknown: take the earliest starts as on time
-    print(f"agent loop at {agent.rate_hz:.0f} Hz for {SECONDS:.0f} s, both LiDARs + gamma + Zenoh ({received['n']} messages received)")
+    print(f"agent loop at {agent.rate_hz:.0f} Hz for {SECONDS:.0f} s, both LiDARs + gamma + Zenoh "
+          f"({received['n']} messages received)")
     print(f"  ticks {len(starts)}  achieved {(len(starts) - 11) / (starts[-1] - starts[10]):.2f} Hz")
-    print(f"  period     p50 {np.percentile(period, 50):.3f} ms  p99 {np.percentile(period, 99):.3f} ms  max {period.max():.3f} ms")
+    print(f"  period     p50 {np.percentile(period, 50):.3f} ms  p99 {np.percentile(period, 99):.3f} ms  "
+          f"max {period.max():.3f} ms")
     print(f"  start lateness vs schedule  p50 {np.percentile(late, 50):.3f} ms  p99 {np.percentile(late, 99):.3f} ms")
     print(f"  tick work  p50 {np.percentile(dur, 50):.3f} ms  p99 {np.percentile(dur, 99):.3f} ms  "
           f"mean {statistics.fmean(dur):.3f} ms ({100 * statistics.fmean(dur) / target:.0f}% of the period)")

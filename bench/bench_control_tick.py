@@ -71,7 +71,8 @@ def bench_reference(iterations: int) -> list[int]:
     out_ns: list[int] = []
     for n in range(WARMUP + iterations):
         t0 = time.perf_counter_ns()
-        scale_to_limits(actuation_matrix(kp, x), feedback_velocity(x, x_d, xdot_d, desc.control.kp), desc.actuator_limits)
+        xdot_c = feedback_velocity(x, x_d, xdot_d, desc.control.kp)
+        scale_to_limits(actuation_matrix(kp, x), xdot_c, desc.actuator_limits)
         t1 = time.perf_counter_ns()
         if n >= WARMUP:
             out_ns.append(t1 - t0)

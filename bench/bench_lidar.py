@@ -47,22 +47,25 @@ def main() -> None:
     s = world.start
     poses = {
         "lidar_front": [(np.array([s.x, s.y, 0.1]), yaw(s.theta + k * 0.01)) for k in range(16)],
-        "lidar_top": [(np.array([1.5, 0.0, 0.4]), yaw(math.radians(-90 + 12 * k)) @ top_lidar_mount_rotation()) for k in range(16)],
+        "lidar_top": [(np.array([1.5, 0.0, 0.4]), yaw(math.radians(-90 + 12 * k)) @ top_lidar_mount_rotation())
+                      for k in range(16)],
     }
     print(f"world {world.name}: {len(world.solids)} solids + floor, "
           f"{sum(len(x.mesh.faces) for x in world.all_solids())} triangles; open3d {o3d.__version__}")
-    print(f"{'sensor':<12} {'beams':>6} {'scan rays/s':>14} {'raw rays/s':>14} {'ratio':>6} {'scans/s':>9} {'needed Hz':>9}")
+    print(f"{'sensor':<12} {'beams':>6} {'scan rays/s':>14} {'raw rays/s':>14} {'ratio':>6} {'scans/s':>9} "
+          f"{'needed Hz':>9}")
     for name in ("lidar_front", "lidar_top"):
         spec = getattr(desc.sensors, name)
         lidar = LidarModel(spec, caster, rng)
         pose = poses[name]
-        n_scan, t_scan = timed(lambda i: lidar.scan(*pose[i % len(pose)]), args.seconds)
+        n_scan, t_scan = timed(lambda i, lidar=lidar, pose=pose: lidar.scan(*pose[i % len(pose)]), args.seconds)
         # the same rays, prebuilt as the float32 tensor cast_rays takes
         tensors = []
         for p, r in pose:
             o, d = lidar.rays(p, r)
             tensors.append(o3d.core.Tensor(np.hstack([o, d]).astype(np.float32)))
-        n_raw, t_raw = timed(lambda i: caster.scene.cast_rays(tensors[i % len(tensors)]), args.seconds)
+        n_raw, t_raw = timed(lambda i, tensors=tensors: caster.scene.cast_rays(tensors[i % len(tensors)]),
+                             args.seconds)
         scan_rate = n_scan * spec.beams / t_scan
         raw_rate = n_raw * spec.beams / t_raw
         print(f"{name:<12} {spec.beams:>6} {scan_rate:>14,.0f} {raw_rate:>14,.0f} {scan_rate / raw_rate:>6.2f} "

@@ -67,7 +67,7 @@ def record_simulated_mission(desc: RobotDescription, path: Path, seconds: float,
     recorder = MissionRecorder(path, meta)
     clock = SimClock(start=start_time)
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now, seed=seed)
-    agent = Agent(desc, sim.bus, clock, wire=CaptureWire(recorder, on_message), sim=sim)  # type: ignore[arg-type]
+    agent = Agent(desc, sim.robot, clock, wire=CaptureWire(recorder, on_message))  # type: ignore[arg-type]
     try:
         run_survey(agent, seconds)
     finally:

@@ -28,7 +28,7 @@ def test_agent_drives_through_the_real_driver(desc, tmp_path):
     bus = open_bus(f"dynamixel:{link}", desc)
     clock = WallClock()
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now, bus=bus)
-    agent = Agent(desc, bus, clock, sim=sim, pose_source="odometry")
+    agent = Agent(desc, sim.robot, clock, pose_source="odometry")
     try:
         agent.start()
         x0 = agent.odometry.x.copy()

@@ -11,11 +11,11 @@ from __future__ import annotations
 import time
 
 import pytest
+from flood_client import simulated_robot
 
 from robot_agent.agent.loop import IMMEDIATE_STATUS_PER_S
 from robot_agent.wire import messages as m
 from robot_agent.wire.keys import TOPICS
-from flood_client import simulated_robot
 
 pytestmark = pytest.mark.timeout(240)
 # Far above the 100 ms goal (the bench measures that), far below what an unbounded queue gives

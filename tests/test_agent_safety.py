@@ -16,7 +16,6 @@ from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import COMMANDS_PER_TICK, WHEELS, Agent
 from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.control.supervisor import Mode
-from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
 
 
@@ -24,13 +23,13 @@ from robot_agent.wire import messages as m
 def agent(desc, world):
     clock = SimClock()
     sim = SimulatedMirrax(desc, world, clock.now)
-    a = Agent(desc, sim.bus, clock, sim=sim)
+    a = Agent(desc, sim.robot, clock)
     a.run_for(0.2)
     return a
 
 
 def wheel_goals(agent: Agent) -> np.ndarray:
-    return np.array([agent.sim.bus.servos[w].goal for w in WHEELS])
+    return np.array([agent.servos.servos[w].goal for w in WHEELS])
 
 
 class ControllerWith:
@@ -84,7 +83,7 @@ def test_a_stop_the_tick_did_not_see_still_holds_its_write(agent, monkeypatch):
 
 def test_an_unreadable_estop_payload_latches_the_stop(agent):
     drive(agent, (0.2, 0.0, 0.0), 0.5)
-    agent._arrived("estop", b"\x00\x01garbage", None)
+    agent.inbox.arrived("estop", b"\x00\x01garbage", None)
     np.testing.assert_array_equal(wheel_goals(agent), 0.0)
     agent.run_for(0.05)
     status = agent.status_message(agent.clock.now(), agent.supervisor.mode)

@@ -14,7 +14,6 @@ import pytest
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import Agent
 from robot_agent.agent.simulated import SimulatedMirrax
-from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
 
 DEG = math.pi / 180
@@ -24,7 +23,12 @@ DEG = math.pi / 180
 def agent(desc, world):
     clock = SimClock()
     sim = SimulatedMirrax(desc, world, clock.now)
-    return Agent(desc, sim.bus, clock, sim=sim)
+    return Agent(desc, sim.robot, clock)
+
+
+def truth(agent: Agent) -> np.ndarray:
+    """Where the simulated robot truly is (its ground truth, as the agent reads it)."""
+    return agent.robot.ground_truth.pose()
 
 
 def drive(agent: Agent, twist: tuple[float, float, float], seconds: float, rate_hz: float = 20.0) -> None:
@@ -55,7 +59,7 @@ def test_twist_moves_odom_the_right_way_at_the_right_speed(agent, desc):
     assert moved[0] == pytest.approx(0.2 * 2.0, abs=0.01)
     assert moved[1] == pytest.approx(0.15 * (2.0 + desc.control.watchdog_s), abs=0.01)
     # without slip the wheel odometry agrees with the ground truth
-    np.testing.assert_allclose(agent.odometry.x, agent.sim.ground_truth, atol=1e-6)
+    np.testing.assert_allclose(agent.odometry.x, truth(agent), atol=1e-6)
 
 
 def test_turning_in_place(agent):
@@ -86,12 +90,12 @@ def test_legs_refused_while_driving_then_applied(agent):
     agent.submit("cmd_legs", m.joint_state(["leg_1", "leg_2"], [70 * DEG, -70 * DEG]))
     agent.run_for(0.02)
     assert agent.outcome.text == "accepted"
-    before = agent.sim.ground_truth[:3].copy()
+    before = truth(agent)[:3].copy()
     agent.run_for(3.0)
     legs = [agent.states["leg_1"].position, agent.states["leg_2"].position]
     np.testing.assert_allclose(legs, [70 * DEG, -70 * DEG], atol=0.6 * DEG)
     # the wheels turned with the legs so the base stayed where it was (no drag)
-    assert np.linalg.norm(agent.sim.ground_truth[:2] - before[:2]) < 0.015
+    assert np.linalg.norm(truth(agent)[:2] - before[:2]) < 0.015
     # and driving is refused while they move
     settle(agent, 1.0)
     agent.submit("cmd_legs", m.joint_state(["leg_1"], [30 * DEG]))
@@ -104,7 +108,7 @@ def test_legs_refused_while_driving_then_applied(agent):
 
 def test_cannot_drive_through_a_wall(agent):
     drive(agent, (0.3, 0.0, 0.0), 8.0)  # 2.4 m towards a wall 1.75 m ahead
-    x = agent.sim.ground_truth
+    x = truth(agent)
     # at the U the front wheels reach furthest forward: l1 + half a wheel's length
     reach = agent.desc.geometry.l1 + agent.desc.geometry.wheel_length / 2
     assert -reach - 0.01 < x[0] <= -reach  # stopped at the wall face (x = 0), not through it
@@ -134,17 +138,17 @@ def test_enters_the_cell_through_the_port_only_in_the_straight_line(desc, world)
     def attempt(legs_deg, port_transit):
         clock = SimClock()
         sim = SimulatedMirrax(desc, world, clock.now)
-        agent = Agent(desc, sim.bus, clock, sim=sim)
+        agent = Agent(desc, sim.robot, clock)
         assert reconfigure(agent, legs_deg, port_transit) == "accepted"
         drive(agent, (0.3, 0.0, 0.0), 12.0)  # 3.6 m: from the outer area through the 0.5 m wall
         return agent
 
     line = attempt((90, -90), True)
     half_length = desc.geometry.l1 + desc.geometry.l3 + desc.geometry.wheel_width / 2
-    assert line.sim.ground_truth[0] > 0.5 + half_length  # wholly past the wall's far face
+    assert truth(line)[0] > 0.5 + half_length  # wholly past the wall's far face
     assert not line._collision
     trapezoid = attempt((70, -70), False)
-    assert trapezoid.sim.ground_truth[0] < 0.0
+    assert truth(trapezoid)[0] < 0.0
     assert trapezoid._collision == ["port_wall"]
 
 

@@ -17,9 +17,8 @@ import pytest
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import Agent
 from robot_agent.agent.simulated import SimulatedMirrax
-from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
-from robot_agent.wire.keys import TOPICS
+from robot_agent.wire.keys import nominal_rate_hz
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
 pytestmark = pytest.mark.timeout(60)
@@ -64,7 +63,7 @@ def running(desc, world):
     clock = SimClock(start=1000.0, time_scale=1.0)
     sim = SimulatedMirrax(desc, world, clock.now)
     wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), "mirrax_test")
-    agent = Agent(desc, sim.bus, clock, wire=wire, sim=sim)
+    agent = Agent(desc, sim.robot, clock, wire=wire)
     agent.start()
     client = Bus.open(ZenohOptions.tool(connect=[endpoint]), "mirrax_test")
     recorder = Recorder(client)
@@ -81,7 +80,7 @@ def send_for(client: Bus, topic: str, msg, seconds: float, rate_hz: float = 20.0
         time.sleep(1.0 / rate_hz)
 
 
-def test_telemetry_arrives_at_its_rates(running):
+def test_telemetry_arrives_at_its_rates(running, desc):
     agent, _client, rec = running
     time.sleep(0.5)
     t0 = time.monotonic()
@@ -89,7 +88,7 @@ def test_telemetry_arrives_at_its_rates(running):
     t1 = time.monotonic()
     for topic in TELEMETRY:
         rate = rec.count_between(topic, t0, t1) / (t1 - t0)
-        nominal = TOPICS[topic].rate_hz
+        nominal = nominal_rate_hz(topic, desc)
         assert rate == pytest.approx(nominal, rel=0.15), f"{topic}: {rate:.1f} Hz against {nominal} Hz"
     hz, _ = agent.loop_figures()
     assert hz == pytest.approx(agent.rate_hz, rel=0.05)

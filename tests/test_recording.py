@@ -22,7 +22,7 @@ from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.model.urdf import build_urdf
 from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
-from robot_agent.wire.keys import TOPICS
+from robot_agent.wire.keys import nominal_rate_hz
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
 pytestmark = pytest.mark.timeout(90)
@@ -37,7 +37,7 @@ def robot(desc):
     clock = SimClock(start=time.time(), time_scale=1.0)
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
     wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), "rec")
-    agent = Agent(desc, sim.bus, clock, wire=wire, sim=sim)
+    agent = Agent(desc, sim.robot, clock, wire=wire)
     agent.start()
     yield agent, endpoint
     agent.stop()
@@ -82,7 +82,7 @@ def test_recorded_mission_opens_in_rosbags_and_mcap(desc, robot, tmp_path):
         assert [a.name for a in reader.iter_attachments()] == ["robot_description.urdf"]
         counts = Counter(ch.topic for _s, ch, _m in reader.iter_messages())
     for topic in TELEMETRY:
-        expected = TOPICS[topic].rate_hz * 3.0
+        expected = nominal_rate_hz(topic, desc) * 3.0
         assert counts[f"/rec/{topic}"] == pytest.approx(expected, rel=0.3), topic
     assert counts["/rec/cmd_vel"] > 40
     # rosbags: every topic decodes with the message definitions stored in the file

@@ -39,7 +39,7 @@ def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2) -> P
     clock = SimClock(start=time.time(), time_scale=1.0)
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
     wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), NS)
-    agent = Agent(desc, sim.bus, clock, wire=wire, sim=sim)
+    agent = Agent(desc, sim.robot, clock, wire=wire)
     agent.start()
     try:
         client = Bus.open(ZenohOptions.tool(connect=[endpoint]), NS)

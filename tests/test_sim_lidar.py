@@ -49,7 +49,8 @@ def test_beam_angles_follow_the_description(desc, wall_caster):
         assert lidar.angles.shape == (spec.beams,)
         assert lidar.angles[0] == pytest.approx(-math.radians(spec.fov_deg) / 2)
         assert lidar.angles[-1] == pytest.approx(math.radians(spec.fov_deg) / 2)
-        assert np.diff(lidar.angles) == pytest.approx(np.full(spec.beams - 1, math.radians(spec.fov_deg) / (spec.beams - 1)))
+        step = math.radians(spec.fov_deg) / (spec.beams - 1)
+        assert np.diff(lidar.angles) == pytest.approx(np.full(spec.beams - 1, step))
         assert lidar.scan(level_pose()).shape == (spec.beams,)
 
 
@@ -111,7 +112,8 @@ def test_dropout_fraction_matches_probability(desc, wall_caster):
 
 def test_out_of_range_values_follow_rep_117(desc):
     spec = desc.sensors.lidar_front
-    far = LidarModel(spec.model_copy(update={"noise_m": 0.0, "dropout": 0.0}), Raycaster(wall_world(desc, spec.range_m.hi + 0.3)))
+    far = LidarModel(spec.model_copy(update={"noise_m": 0.0, "dropout": 0.0}),
+                     Raycaster(wall_world(desc, spec.range_m.hi + 0.3)))
     assert np.all(np.isposinf(far.scan(level_pose())))  # beyond range_max: +inf
     near_x = spec.range_m.lo / 2
     near = LidarModel(spec.model_copy(update={"noise_m": 0.0, "dropout": 0.0}), Raycaster(wall_world(desc, near_x)))

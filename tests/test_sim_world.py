@@ -109,7 +109,8 @@ def test_robot_fits_the_port_straight_but_not_in_the_u(world, desc):
     u_shape = robot_outline(desc, xc, LAYOUT.port_y, 0.0, 0.0, 0.0)
     assert world.collides(u_shape) == ["port_wall"]
     # the straight robot turned across the port hits the wall
-    assert world.collides(robot_outline(desc, xc, LAYOUT.port_y, math.pi / 2, math.pi / 2, -math.pi / 2)) == ["port_wall"]
+    line_up = robot_outline(desc, xc, LAYOUT.port_y, math.pi / 2, math.pi / 2, -math.pi / 2)
+    assert world.collides(line_up) == ["port_wall"]
 
 
 def test_start_has_a_metre_of_clearance(world, desc):
@@ -187,7 +188,8 @@ legs_deg = [0.0, 0.0]
 
 
 def make_world(tmp_path: Path, text: str = WORLD_TEXT, ext: str = "ply") -> Path:
-    block = trimesh.creation.box(extents=(0.2, 0.4, 0.5), transform=trimesh.transformations.translation_matrix((1.0, 0.0, 0.25)))
+    block = trimesh.creation.box(extents=(0.2, 0.4, 0.5),
+                                 transform=trimesh.transformations.translation_matrix((1.0, 0.0, 0.25)))
     data = block.export(file_type=ext)
     (tmp_path / f"block.{ext}").write_bytes(data.encode() if isinstance(data, str) else data)
     path = tmp_path / "world.toml"
@@ -218,7 +220,8 @@ def expect_error(tmp_path: Path, desc, text: str, *needles: str) -> str:
 
 
 def test_negative_activity_is_refused(tmp_path, desc):
-    expect_error(tmp_path, desc, WORLD_TEXT.replace("activity_bq = 1.0e8", "activity_bq = -5.0"), "sources[0].activity_bq", "'s1'")
+    expect_error(tmp_path, desc, WORLD_TEXT.replace("activity_bq = 1.0e8", "activity_bq = -5.0"),
+                 "sources[0].activity_bq", "'s1'")
 
 
 def test_negative_attenuation_is_refused(tmp_path, desc):
@@ -226,17 +229,20 @@ def test_negative_attenuation_is_refused(tmp_path, desc):
 
 
 def test_unknown_key_is_refused(tmp_path, desc):
-    expect_error(tmp_path, desc, WORLD_TEXT.replace("activity_bq = 1.0e8", "activity_bq = 1.0e8\nactivty = 3"), "sources[0].activty", "Extra inputs")
+    expect_error(tmp_path, desc, WORLD_TEXT.replace("activity_bq = 1.0e8", "activity_bq = 1.0e8\nactivty = 3"),
+                 "sources[0].activty", "Extra inputs")
     expect_error(tmp_path, desc, WORLD_TEXT + "\n[lights]\non = true\n", "'lights'")
 
 
 def test_missing_mesh_file_is_named(tmp_path, desc):
-    msg = expect_error(tmp_path, desc, WORLD_TEXT.replace('mesh = "block.{ext}"', 'mesh = "nowhere.ply"'), "solids[0].mesh", "'block'", "not found")
+    msg = expect_error(tmp_path, desc, WORLD_TEXT.replace('mesh = "block.{ext}"', 'mesh = "nowhere.ply"'),
+                       "solids[0].mesh", "'block'", "not found")
     assert "nowhere.ply" in msg
 
 
 def test_unknown_material_is_refused(tmp_path, desc):
-    expect_error(tmp_path, desc, WORLD_TEXT.replace('material = "lead"', 'material = "unobtainium"'), "solids[0].material", "unobtainium")
+    expect_error(tmp_path, desc, WORLD_TEXT.replace('material = "lead"', 'material = "unobtainium"'),
+                 "solids[0].material", "unobtainium")
 
 
 def test_open_mesh_is_refused(tmp_path, desc):
@@ -253,11 +259,13 @@ def test_start_inside_a_solid_is_refused(tmp_path, desc):
 
 
 def test_start_legs_outside_limits_are_refused(tmp_path, desc):
-    expect_error(tmp_path, desc, WORLD_TEXT.replace("legs_deg = [0.0, 0.0]", "legs_deg = [0.0, 45.0]"), "robot.legs_deg[1]")
+    expect_error(tmp_path, desc, WORLD_TEXT.replace("legs_deg = [0.0, 0.0]", "legs_deg = [0.0, 45.0]"),
+                 "robot.legs_deg[1]")
 
 
 def test_missing_field_and_bad_toml(tmp_path, desc):
-    expect_error(tmp_path, desc, WORLD_TEXT.replace('[floor]\nmaterial = "concrete"\n', ""), "'floor'", "Field required")
+    expect_error(tmp_path, desc, WORLD_TEXT.replace('[floor]\nmaterial = "concrete"\n', ""), "'floor'",
+                 "Field required")
     expect_error(tmp_path, desc, WORLD_TEXT.replace('name = "test"', 'name = "test"\nname = "again"'), "not valid TOML")
 
 

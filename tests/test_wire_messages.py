@@ -363,14 +363,16 @@ def test_definitions_cover_dependencies_and_standard_types():
 # Key table
 
 
-def test_key_table():
+def test_key_table(desc):
     t = keys.TOPICS
     assert list(t) == [
         "odom", "joint_states", "tf", "scan_front", "scan_top", "gamma", "status",
         "robot_description", "cmd_vel", "cmd_legs", "cmd_arm", "estop", "cmd_scan", "cmd_mode", "cmd_goal",
     ]  # fmt: skip
     assert (t["odom"].msgtype, t["odom"].rate_hz, t["odom"].from_robot) == ("nav_msgs/msg/Odometry", 50.0, True)
-    assert (t["scan_front"].rate_hz, t["scan_top"].rate_hz, t["status"].rate_hz) == (10.0, 40.0, 5.0)
+    rates = [keys.nominal_rate_hz(name, desc) for name in ("scan_front", "scan_top", "gamma", "status")]
+    assert rates == [10.0, 40.0, 10.0, 5.0]  # SPEC section 7; the sensors' from the description
+    assert t["scan_front"].rate_hz == 0.0 and t["scan_front"].sensor == "lidar_front"  # the number is kept once
     assert t["robot_description"].latched and not any(x.latched for x in t.values() if x.name != "robot_description")
     assert t["cmd_vel"].direction is keys.Direction.OPERATOR_TO_ROBOT and t["cmd_vel"].rate_hz == 20.0
     assert t["cmd_legs"].msgtype == t["cmd_arm"].msgtype == "sensor_msgs/msg/JointState"

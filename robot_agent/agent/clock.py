@@ -1,4 +1,5 @@
-"""Clocks for the control loop: wall time on the robot, simulated time in tests and the demo.
+"""Clocks for the control loop (wall time on the robot, simulated time in tests and the demo),
+and the periodic schedules that run in the loop's time.
 
 A simulated clock advances only when the loop says so, so a run can go faster than real time
 (``time_scale`` 0: as fast as the machine allows) or at a multiple of it, with every stamp,
@@ -10,7 +11,6 @@ from __future__ import annotations
 import threading
 import time
 from typing import Protocol
-
 
 # A paced simulated clock this far behind wall time gives up catching up (s).
 MAX_BEHIND_S = 0.1
@@ -73,3 +73,19 @@ class SimClock:
                 # Far behind (a stall, or a slow start-up): re-anchor rather than burst to catch up.
                 self._wall0, self._sim0 = time.monotonic(), t
         self.advance_to(t)
+
+
+class Periodic:
+    """Due at ``start``, then every 1/rate_hz seconds of loop time; a slot missed is skipped, not
+    made up for with a burst."""
+
+    def __init__(self, rate_hz: float, start: float) -> None:
+        self.period = 1.0 / rate_hz
+        self.next = start
+
+    def due(self, now: float) -> bool:
+        """True once per slot: the first call at or after it (which moves on to the next)."""
+        if now + 1e-9 < self.next:
+            return False
+        self.next = max(self.next + self.period, now + self.period * 0.5)
+        return True

@@ -1,26 +1,39 @@
-"""How commands reach the loop: the e-stop latch, bounded mailboxes, and rate-limited replies.
+"""How commands reach the loop: the inbox, the e-stop latch, bounded mailboxes, rate-limited replies.
 
 Commands arrive in Zenoh's threads while the loop runs at 100 Hz; a flood of them (garbage or
 not) must neither stall the loop nor delay a stop:
 
+- :class:`CommandInbox`: every command topic's mailboxes, in process and over the wire, taken by
+  the loop in a fixed order and at most a budget per tick.
 - :class:`EstopLatch`: an e-stop (or an estop payload that cannot be read) latches here, in the
   arriving thread, and the agent stops the wheels from that thread at once. Only the loop
   releases it, and only for a release that arrived after the newest stop (``generation``).
 - :class:`LocalMailbox`: the newest few commands of one topic, oldest dropped when full (the
   in-process twin of :class:`robot_agent.wire.session.Mailbox`, which Zenoh itself bounds).
-  The loop takes at most a fixed budget of commands per tick.
 - :class:`TokenBucket`: at most so many immediate status replies per second.
 
-Pure threading and bookkeeping: no I/O here.
+Threading and bookkeeping: no I/O of its own (the inbox subscribes through the bus it is given).
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from robot_agent.wire.session import Received
+from typing import Any
 
+from robot_agent.wire import messages as m
+from robot_agent.wire.keys import TOPICS
+from robot_agent.wire.session import Bus, Mailbox, Received, decode_sample
+
+# Commands in the order a tick applies them. estop and cmd_mode (which can release a stop) are
+# received by callback, to stamp each with the e-stop generation it arrived in; the rest wait in
+# Zenoh's own rings. cmd_vel keeps only the newest twist: older ones are dropped, not refused.
+COMMAND_TOPICS = ("estop", "cmd_mode", "cmd_vel", "cmd_legs", "cmd_arm", "cmd_scan", "cmd_goal")
+CALLBACK_TOPICS = ("estop", "cmd_mode")
+MAILBOX_CAPACITY = {"cmd_vel": 1}
+DEFAULT_MAILBOX_CAPACITY = 8
 # Echoed text (a joint name, a decoder's complaint) is cut to this many characters.
 ECHO_CHARS = 300
 
@@ -112,3 +125,81 @@ class TokenBucket:
             self._tokens -= 1.0
             return True
         return False
+
+
+class CommandInbox:
+    """The commands waiting for the loop, in process (:meth:`submit`) and over the wire
+    (:meth:`connect`). A stop skips the queue: true on ``estop``, or an estop payload that cannot
+    be read, latches ``latch`` in the arriving thread and calls ``on_latched`` there."""
+
+    def __init__(self, latch: EstopLatch, on_latched: Callable[[], None]) -> None:
+        self.latch = latch
+        self._on_latched = on_latched
+        self._local = {t: LocalMailbox(_capacity(t)) for t in COMMAND_TOPICS}
+        self._remote: dict[str, Mailbox] = {}
+        self._subscriptions: list[Any] = []
+
+    def connect(self, wire: Bus) -> None:
+        """Subscribe to every command key."""
+        # rosbags builds a type's decoder on first use (milliseconds): not on the first stop
+        decode_sample(TOPICS["estop"], m.encode(m.bool_msg(True)), None)
+        for topic in COMMAND_TOPICS:
+            if topic in CALLBACK_TOPICS:
+                sub = wire.subscribe_raw(topic, lambda raw, enc, topic=topic: self.arrived(topic, raw, enc))
+            else:
+                sub = self._remote[topic] = wire.mailbox(topic, _capacity(topic))
+            self._subscriptions.append(sub)
+
+    def close(self) -> None:
+        for sub in self._subscriptions:
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - closing down; the session may already be gone
+                pass
+        self._subscriptions.clear()
+
+    def submit(self, topic: str, msg: Any) -> None:
+        """Deliver a command as if it had arrived over the wire."""
+        if topic == "estop":
+            self._on_estop(msg, None)
+        else:
+            self._local[topic].put(Arrival(msg, None, self.latch.generation))
+
+    def arrived(self, topic: str, raw: bytes, encoding: Any) -> None:
+        """A callback topic's payload, in Zenoh's thread: kept cheap (a flood runs through here)."""
+        try:
+            msg, error = decode_sample(TOPICS[topic], raw, encoding), None
+        except Exception as exc:  # noqa: BLE001 - reported as the command's outcome
+            msg, error = None, exc
+        if topic == "estop":
+            self._on_estop(msg, error)
+        else:
+            self._local[topic].put(Arrival(msg, error, self.latch.generation))
+
+    def _on_estop(self, msg: Any, error: Exception | None) -> None:
+        """True or unreadable latches the stop now; false is a release request, which the loop decides."""
+        if error is None and not msg.data:
+            self._local["estop"].put(Arrival(msg, None, self.latch.generation))
+            return
+        if error is None:
+            reason = "estop"
+        else:
+            reason = f"unreadable estop payload ({clip(str(error), 120)}) taken as a stop"
+        if self.latch.latch(reason):
+            self._on_latched()
+
+    def take(self, budget: int) -> Iterator[tuple[str, Received, int]]:
+        """(topic, command, e-stop generation it arrived in), at most ``budget`` of them, topic by
+        topic in COMMAND_TOPICS order, each topic's in process first."""
+        for topic in COMMAND_TOPICS:
+            for source in (self._local[topic], self._remote.get(topic)):
+                if source is None or budget <= 0:
+                    continue
+                for item in source.take(budget):
+                    budget -= 1
+                    # Zenoh's rings carry no release commands: their e-stop generation is moot.
+                    yield topic, item, item.generation if isinstance(item, Arrival) else self.latch.generation
+
+
+def _capacity(topic: str) -> int:
+    return MAILBOX_CAPACITY.get(topic, DEFAULT_MAILBOX_CAPACITY)

@@ -1,20 +1,28 @@
 """The simulated MIRRAX in its simulated facility: what stands in for the hardware.
 
-The agent drives it through the same servo-bus interface as the real robot (a
-:class:`~robot_agent.servos.sim.SimServoBus` on the agent's clock); after each bus read the loop
-calls :meth:`SimulatedMirrax.step`, which moves the body with the measured rates (slip and
-collisions included). The sensors sample the world from the true pose, as real ones would.
+:attr:`SimulatedMirrax.robot` is every part the agent drives and reads, behind the same
+interfaces as the real robot's (robot_agent.agent.robot): a
+:class:`~robot_agent.servos.sim.SimServoBus` on the agent's clock (or any other bus, e.g. the real
+driver on the bus emulator), the arm lift, and the two LiDARs and the gamma detector as sensors.
+Only the simulator has the other two: the ground truth, and the physics step the loop calls after
+each bus read, which moves the body with the measured rates (slip and collisions included). The
+sensors sample the world from the true pose, as real ones would; odom is the simulator's world
+frame, z up, m and rad.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from robot_agent.agent.clock import Periodic
+from robot_agent.agent.robot import LEGS, WHEELS, Robot
 from robot_agent.description import RobotDescription
 from robot_agent.model import frames
 from robot_agent.model.detector import GammaReading
+from robot_agent.sensors import DETECTOR_BORESIGHT, DETECTOR_POSITION, LidarScan, Sensor
 from robot_agent.servos.bus import ServoBus, ServoState
 from robot_agent.servos.sim import SimServoBus
 from robot_agent.sim.body import SimulatedBody, SlipModel
@@ -22,9 +30,6 @@ from robot_agent.sim.gamma import GammaModel
 from robot_agent.sim.lidar import LidarModel
 from robot_agent.sim.raycast import Raycaster
 from robot_agent.sim.world import World
-
-WHEELS = ("wheel_1", "wheel_2", "wheel_3", "wheel_4")
-LEGS = ("leg_1", "leg_2")
 
 
 class SimArmLift:
@@ -38,8 +43,8 @@ class SimArmLift:
         self.goal = self.lo
         self.velocity = 0.0
 
-    def set_goal(self, value: float) -> None:
-        self.goal = min(max(value, self.lo), self.hi)
+    def set_goal(self, elevation: float) -> None:
+        self.goal = min(max(elevation, self.lo), self.hi)
 
     def step(self, dt: float) -> None:
         err = self.goal - self.position
@@ -48,14 +53,68 @@ class SimArmLift:
         self.velocity = move / dt if dt > 0 else 0.0
 
 
+class _SampledFromTruth(Sensor):
+    """A simulated sensor: when due (its rate, on the loop's clock), one sample of the world from
+    the sensor's true pose, the body's truth composed with the sensor frame at ``joints``."""
+
+    def __init__(self, desc: RobotDescription, topic: str, frame: str, body: SimulatedBody,
+                 rate_hz: float, start: float) -> None:
+        self.desc = desc
+        self.topic = topic
+        self.frame = frame
+        self.body = body
+        self.schedule = Periodic(rate_hz, start)
+
+    def true_pose(self, joints: frames.JointPositions) -> np.ndarray:
+        """T_world_sensor (4x4)."""
+        x = self.body.x
+        mount = frames.sensor_frames_in_base(self.desc, joints)[self.frame]
+        return frames.base_in_odom(self.desc, x[0], x[1], x[2]) @ mount
+
+
+class SimulatedLidar(_SampledFromTruth):
+    """A planar LiDAR (robot_agent.sim.lidar): one ray cast per scan, at the scan rate."""
+
+    def __init__(self, desc: RobotDescription, topic: str, frame: str, model: LidarModel,
+                 body: SimulatedBody, start: float) -> None:
+        super().__init__(desc, topic, frame, body, model.spec.rate_hz, start)
+        self.model = model
+
+    def poll(self, now: float, joints: frames.JointPositions) -> list[LidarScan]:
+        if not self.schedule.due(now):
+            return []
+        lidar = self.model
+        return [LidarScan(now, lidar.scan(self.true_pose(joints)), lidar.angle_min, lidar.angle_increment,
+                          lidar.range_min, lidar.range_max, lidar.scan_time)]
+
+
+class SimulatedGammaDetector(_SampledFromTruth):
+    """The collimated detector (robot_agent.sim.gamma): the counts of each interval at its rate."""
+
+    def __init__(self, desc: RobotDescription, model: GammaModel, body: SimulatedBody,
+                 rng: np.random.Generator, start: float) -> None:
+        super().__init__(desc, "gamma", "gamma", body, model.spec.rate_hz, start)
+        self.model = model
+        self.rng = rng
+        self.interval_s = 1.0 / model.spec.rate_hz
+
+    def poll(self, now: float, joints: frames.JointPositions) -> list[GammaReading]:
+        if not self.schedule.due(now):
+            return []
+        t = self.true_pose(joints)
+        counts, live = self.model.sample(t[:3, 3], t[:3, 0], self.interval_s, self.rng)
+        return [GammaReading(now, counts, live, self.interval_s, DETECTOR_POSITION, DETECTOR_BORESIGHT)]
+
+
 class SimulatedMirrax:
-    """Servo bus, body, arm lift and sensors of one simulated robot in one world."""
+    """Servo bus, body, arm lift and sensors of one simulated robot in one world; :attr:`robot`
+    holds them for the agent, and :meth:`step` is its physics."""
 
     def __init__(
         self,
         desc: RobotDescription,
         world: World,
-        clock_now,
+        clock_now: Callable[[], float],
         *,
         slip: SlipModel | None = None,
         seed: int = 0,
@@ -67,21 +126,22 @@ class SimulatedMirrax:
         start = np.array([s.x, s.y, s.theta, s.legs[0], s.legs[1]])
         # The servos: in process, or any other bus (e.g. the real driver on the bus emulator).
         self.bus = bus or SimServoBus(desc, clock=clock_now, initial={"leg_1": s.legs[0], "leg_2": s.legs[1]})
-        self.body = SimulatedBody(desc, start, collides=world.collides, slip=slip, rng=np.random.default_rng(seed))
+        self.body = SimulatedBody(desc, start, collides=world.collides, slip=slip,
+                                  rng=np.random.default_rng(seed))
         self.arm_lift = SimArmLift(desc)
         self.raycaster = Raycaster(world)
-        rng = np.random.default_rng(seed + 1)
-        self.lidar_front = LidarModel(desc.sensors.lidar_front, self.raycaster, rng)
-        self.lidar_top = LidarModel(desc.sensors.lidar_top, self.raycaster, rng)
-        self.gamma = GammaModel(world, self.raycaster, desc.sensors.gamma)
-        self.rng = np.random.default_rng(seed + 2)
+        rng = np.random.default_rng(seed + 1)  # both LiDARs draw their noise from one stream
+        now = clock_now()
+        spec = desc.sensors
+        front, top = (LidarModel(s, self.raycaster, rng) for s in (spec.lidar_front, spec.lidar_top))
+        self.lidar_front = SimulatedLidar(desc, "scan_front", "lidar_front", front, self.body, now)
+        self.lidar_top = SimulatedLidar(desc, "scan_top", "lidar_top", top, self.body, now)
+        detector = GammaModel(world, self.raycaster, spec.gamma)
+        self.gamma = SimulatedGammaDetector(desc, detector, self.body, np.random.default_rng(seed + 2), now)
+        self.robot = Robot(self.bus, sensors=(self.lidar_front, self.lidar_top, self.gamma),
+                           arm_lift=self.arm_lift, ground_truth=self.body, physics=self)
 
-    @property
-    def start(self) -> np.ndarray:
-        s = self.world.start
-        return np.array([s.x, s.y, s.theta, s.legs[0], s.legs[1]])
-
-    def step(self, dt: float, states: dict[str, ServoState]) -> list[str]:
+    def step(self, dt: float, states: Mapping[str, ServoState]) -> list[str]:
         """Move the body by dt with the servos' measured state; returns the solids hit (if any)."""
         self.arm_lift.step(dt)
         wheels = np.array([states[w].velocity for w in WHEELS])
@@ -91,21 +151,4 @@ class SimulatedMirrax:
 
     @property
     def ground_truth(self) -> np.ndarray:
-        return self.body.x.copy()
-
-    def _in_world(self, local: np.ndarray) -> np.ndarray:
-        x = self.body.x
-        return frames.base_in_odom(self.desc, x[0], x[1], x[2]) @ local
-
-    def scan_front(self, joints: frames.JointPositions) -> np.ndarray:
-        return self.lidar_front.scan(self._in_world(frames.front_lidar_in_base(self.desc, joints.leg_2)))
-
-    def scan_top(self, joints: frames.JointPositions) -> np.ndarray:
-        t = frames.top_lidar_in_base(self.desc, joints.arm_lift, joints.pan, joints.tilt)
-        return self.lidar_top.scan(self._in_world(t))
-
-    def gamma_reading(self, joints: frames.JointPositions, dt: float, stamp: float) -> GammaReading:
-        """Counts over the last dt seconds, with the detector's true pose (world frame)."""
-        t = self._in_world(frames.gamma_in_base(self.desc, joints.arm_lift, joints.pan, joints.tilt))
-        counts, live = self.gamma.sample(t[:3, 3], t[:3, 0], dt, self.rng)
-        return GammaReading(stamp, counts, live, dt, t[:3, 3].copy(), t[:3, 0].copy())
+        return self.body.pose()

@@ -74,6 +74,10 @@ class SimulatedBody:
         self.rng = rng or np.random.default_rng(0)
         self.last_collision: list[str] = []
 
+    def pose(self) -> np.ndarray:
+        """The ground truth x = [p_x, p_y, theta, phi_1, phi_2] in F_I (a copy)."""
+        return self.x.copy()
+
     def step(self, dt: float, wheel_rates: np.ndarray, leg_angles: np.ndarray, leg_rates: np.ndarray) -> StepResult:
         """Move by dt seconds. Legs follow their measured angles; the base follows the wheels."""
         w = np.asarray(wheel_rates, dtype=float)

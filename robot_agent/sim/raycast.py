@@ -125,7 +125,8 @@ class Raycaster:
         order = np.lexsort((t, sign, geom, ray))
         ray, geom, t, sign = ray[order], geom[order], t[order], sign[order]
         keep = np.ones(len(t), dtype=bool)
-        keep[1:] = ~((ray[1:] == ray[:-1]) & (geom[1:] == geom[:-1]) & (sign[1:] == sign[:-1]) & (t[1:] - t[:-1] < _DUPLICATE_T))
+        same = (ray[1:] == ray[:-1]) & (geom[1:] == geom[:-1]) & (sign[1:] == sign[:-1])
+        keep[1:] = ~(same & (t[1:] - t[:-1] < _DUPLICATE_T))
         ray, geom, t, sign = ray[keep], geom[keep], t[keep], sign[keep]
         frac = sign * np.minimum(t, 1.0)
         np.add.at(out, (idx[ray], self.material_index[geom]), frac * length[idx][ray])

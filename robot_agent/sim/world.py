@@ -158,7 +158,9 @@ def robot_collision_band(desc: RobotDescription) -> tuple[float, float]:
     return (axle - AXLE_BAND_HALF_HEIGHT_M, axle + AXLE_BAND_HALF_HEIGHT_M)
 
 
-def robot_outline(desc: RobotDescription, x: float, y: float, theta: float, phi1: float, phi2: float) -> list[shapely.Polygon]:
+def robot_outline(
+    desc: RobotDescription, x: float, y: float, theta: float, phi1: float, phi2: float
+) -> list[shapely.Polygon]:
     """The robot's plan-view outline rectangles (SPEC section 1) as shapely polygons in F_I."""
     c, s = math.cos(theta), math.sin(theta)
     rot = np.array([[c, -s], [s, c]])
@@ -209,7 +211,8 @@ def _as_geometries(polygons: Iterable[BaseGeometry | np.ndarray]) -> np.ndarray:
         arrays = [np.asarray(p, dtype=float) for p in items]
         if len({a.shape for a in arrays}) == 1:
             return shapely.polygons(np.stack(arrays))
-    return np.array([p if isinstance(p, BaseGeometry) else shapely.Polygon(np.asarray(p, dtype=float)) for p in items], dtype=object)
+    polygons = [p if isinstance(p, BaseGeometry) else shapely.Polygon(np.asarray(p, dtype=float)) for p in items]
+    return np.array(polygons, dtype=object)
 
 
 class World:
@@ -320,7 +323,9 @@ class World:
             self._trees[key] = (shapely.STRtree(parts), np.array(names, dtype=object))
         return self._trees[key]
 
-    def collides(self, polygons: Iterable[BaseGeometry | np.ndarray], band: tuple[float, float] | None = None) -> list[str]:
+    def collides(
+        self, polygons: Iterable[BaseGeometry | np.ndarray], band: tuple[float, float] | None = None
+    ) -> list[str]:
         """Names of the solids that any of the given plan-view polygons (in F_I) touches, sorted.
 
         ``polygons`` are shapely geometries or (k, 2) corner arrays, e.g. ``robot_outline(...)``;
@@ -335,7 +340,9 @@ class World:
         hits = tree.query(geoms, predicate="intersects")
         return sorted(set(names[hits[1]].tolist()))
 
-    def clearance(self, polygons: Iterable[BaseGeometry | np.ndarray], band: tuple[float, float] | None = None) -> float:
+    def clearance(
+        self, polygons: Iterable[BaseGeometry | np.ndarray], band: tuple[float, float] | None = None
+    ) -> float:
         """Smallest distance (m) from the polygons to any obstacle in the band (0 when touching)."""
         geoms = _as_geometries(polygons)
         tree, names = self._tree(band)
@@ -410,16 +417,19 @@ def _cross_check(path: Path, spec: WorldFile) -> None:
             raise WorldError(f"{path}: field 'solids[{i}].name': duplicate or reserved solid name {s.name!r}")
         seen.add(s.name)
         if s.material not in spec.materials:
-            raise WorldError(f"{path}: field 'solids[{i}].material' (solid {s.name!r}): unknown material {s.material!r} (known: {known})")
+            raise WorldError(f"{path}: field 'solids[{i}].material' (solid {s.name!r}): "
+                             f"unknown material {s.material!r} (known: {known})")
         if Path(s.mesh).suffix.lower() not in MESH_SUFFIXES:
-            raise WorldError(f"{path}: field 'solids[{i}].mesh' (solid {s.name!r}): {s.mesh!r} is not one of {', '.join(MESH_SUFFIXES)}")
+            raise WorldError(f"{path}: field 'solids[{i}].mesh' (solid {s.name!r}): "
+                             f"{s.mesh!r} is not one of {', '.join(MESH_SUFFIXES)}")
     names: set[str] = set()
     for i, src in enumerate(spec.sources):
         if src.name in names:
             raise WorldError(f"{path}: field 'sources[{i}].name': duplicate source name {src.name!r}")
         names.add(src.name)
         if src.position[2] < FLOOR_Z:
-            raise WorldError(f"{path}: field 'sources[{i}].position' (source {src.name!r}): z = {src.position[2]} is below the floor (z = 0)")
+            raise WorldError(f"{path}: field 'sources[{i}].position' (source {src.name!r}): "
+                             f"z = {src.position[2]} is below the floor (z = 0)")
 
 
 def load_mesh(path: Path) -> trimesh.Trimesh:
@@ -461,14 +471,17 @@ def load_world(world: str | Path | None = None, desc: RobotDescription | None = 
         except ValueError as exc:
             raise WorldError(f"{path}: field 'solids[{i}].mesh' (solid {s.name!r}): {exc}") from None
         solids.append(Solid(s.name, s.material, mesh))
-    sources = [Source(src.name, np.array(src.position, dtype=float), src.activity_bq, src.isotope) for src in spec.sources]
+    sources = [Source(src.name, np.array(src.position, dtype=float), src.activity_bq, src.isotope)
+               for src in spec.sources]
     r = spec.robot
     start = StartPose(r.x, r.y, math.radians(r.theta_deg), (math.radians(r.legs_deg[0]), math.radians(r.legs_deg[1])))
     for j, (phi, lim) in enumerate(zip(start.legs, desc.limits.legs)):
         if not lim.contains(phi):
-            raise WorldError(f"{path}: field 'robot.legs_deg[{j}]': {r.legs_deg[j]} deg is outside the joint limits [{math.degrees(lim.lo):.1f}, {math.degrees(lim.hi):.1f}] deg")
+            raise WorldError(f"{path}: field 'robot.legs_deg[{j}]': {r.legs_deg[j]} deg is outside the joint "
+                             f"limits [{math.degrees(lim.lo):.1f}, {math.degrees(lim.hi):.1f}] deg")
     materials = {k: v.mu_per_m for k, v in spec.materials.items()}
-    w = World(spec.name, solids, materials, sources, start, spec.floor.material, collision_band=robot_collision_band(desc), source_file=path)
+    w = World(spec.name, solids, materials, sources, start, spec.floor.material,
+              collision_band=robot_collision_band(desc), source_file=path)
     hit = w.collides(robot_outline(desc, start.x, start.y, start.theta, *start.legs))
     if hit:
         raise WorldError(f"{path}: field 'robot': the robot's outline at its start pose hits {', '.join(hit)}")

@@ -77,10 +77,13 @@ SOURCES = (  # name, position, activity (Bq), note
 def box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> trimesh.Trimesh:
     """An axis-aligned box between two corners."""
     lo_a, hi_a = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    return trimesh.creation.box(extents=hi_a - lo_a, transform=trimesh.transformations.translation_matrix((lo_a + hi_a) / 2))
+    centre = trimesh.transformations.translation_matrix((lo_a + hi_a) / 2)
+    return trimesh.creation.box(extents=hi_a - lo_a, transform=centre)
 
 
-def cylinder(p0: tuple[float, float, float], p1: tuple[float, float, float], radius: float, sections: int = 24) -> trimesh.Trimesh:
+def cylinder(
+    p0: tuple[float, float, float], p1: tuple[float, float, float], radius: float, sections: int = 24
+) -> trimesh.Trimesh:
     """A closed cylinder from p0 to p1 (axis anywhere)."""
     return trimesh.creation.cylinder(radius=radius, segment=np.array([p0, p1], dtype=float), sections=sections)
 
@@ -94,7 +97,8 @@ def _oriented(tris: list[tuple[int, int, int]], outward: list[np.ndarray], v: np
 
 
 def slab_with_round_port(
-    x0: float, x1: float, y0: float, y1: float, height: float, port_y: float, port_z: float, radius: float, segments: int
+    x0: float, x1: float, y0: float, y1: float, height: float,
+    port_y: float, port_z: float, radius: float, segments: int,
 ) -> trimesh.Trimesh:
     """A slab x0..x1 (thickness), y0..y1, z 0..height with a round tunnel along x.
 
@@ -187,7 +191,8 @@ def cell_solids(layout: CellLayout = LAYOUT) -> list[tuple[str, str, trimesh.Tri
     def add(name: str, material: str, mesh: trimesh.Trimesh) -> None:
         out.append((name, material, mesh))
 
-    add("port_wall", "concrete", slab_with_round_port(wx0, wx1, -hw - t, hw + t, h, L.port_y, L.port_centre_z, L.port_radius, L.port_segments))
+    add("port_wall", "concrete", slab_with_round_port(wx0, wx1, -hw - t, hw + t, h, L.port_y, L.port_centre_z,
+                                                      L.port_radius, L.port_segments))
     # the outer area: walls on three sides (the port wall is the fourth)
     add("outer_wall_north", "concrete", box((L.outer_x - t, hw, 0), (wx0, hw + t, h)))
     add("outer_wall_south", "concrete", box((L.outer_x - t, -hw - t, 0), (wx0, -hw, h)))
@@ -275,7 +280,8 @@ def build(out: Path = DEFAULT_OUT, layout: CellLayout = LAYOUT) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m robot_agent.sim.world_builder", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m robot_agent.sim.world_builder",
+                                     description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     args = parser.parse_args(argv)
     files = build(args.out)

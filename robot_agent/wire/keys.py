@@ -1,8 +1,10 @@
 """The MIRRAX key table (SPEC section 7), as data.
 
 Keys are ``<ns>/<topic>``; the namespace (default ``mirrax``) names one robot. Each topic has
-one ROS 2 message type, a direction, and a nominal rate (0 = on demand); ``robot_description``
-is latched: the robot answers ``get`` on it with the latest value (a Zenoh queryable).
+one ROS 2 message type, a direction, and a nominal rate (0 = on demand); a sensor's topic takes
+its rate from the sensor in the robot description (:func:`nominal_rate_hz`), so the number is
+kept once. ``robot_description`` is latched: the robot answers ``get`` on it with the latest
+value (a Zenoh queryable).
 
 >>> key("mirrax", "odom")
 'mirrax/odom'
@@ -13,12 +15,14 @@ is latched: the robot answers ``get`` on it with the latest value (a Zenoh query
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
+
+from robot_agent.description import RobotDescription
 
 DEFAULT_NAMESPACE = "mirrax"
 
 
-class Direction(str, Enum):
+class Direction(StrEnum):
     ROBOT_TO_OPERATOR = "robot->operator"
     OPERATOR_TO_ROBOT = "operator->robot"
 
@@ -34,9 +38,10 @@ class Topic:
     name: str
     msgtype: str
     direction: Direction
-    rate_hz: float = 0.0  # nominal rate; 0 = on demand (or latched)
+    rate_hz: float = 0.0  # nominal rate; 0 = on demand (or latched), or the sensor's rate
     latched: bool = False  # answered by a queryable with the latest value
     note: str = ""
+    sensor: str = ""  # the description's [sensors.<name>] whose rate_hz this topic runs at
 
     @property
     def from_robot(self) -> bool:
@@ -53,9 +58,9 @@ _TABLE: tuple[Topic, ...] = (
         note="wheel_1..4, leg_1, leg_2, arm_lift, pan, tilt",
     ),
     Topic("tf", "tf2_msgs/msg/TFMessage", ROBOT, 50.0, note="odom->base_link, base_link->sensor frames"),
-    Topic("scan_front", "sensor_msgs/msg/LaserScan", ROBOT, 10.0),
-    Topic("scan_top", "sensor_msgs/msg/LaserScan", ROBOT, 40.0),
-    Topic("gamma", "mirrax_msgs/msg/GammaCounts", ROBOT, 10.0),
+    Topic("scan_front", "sensor_msgs/msg/LaserScan", ROBOT, sensor="lidar_front"),
+    Topic("scan_top", "sensor_msgs/msg/LaserScan", ROBOT, sensor="lidar_top"),
+    Topic("gamma", "mirrax_msgs/msg/GammaCounts", ROBOT, sensor="gamma"),
     Topic("status", "mirrax_msgs/msg/RobotStatus", ROBOT, 5.0, note="and at once on every refusal or fault"),
     Topic("robot_description", "std_msgs/msg/String", ROBOT, 0.0, latched=True, note="URDF"),
     Topic("cmd_vel", "geometry_msgs/msg/Twist", OPERATOR, 20.0, note="body frame; 20 Hz while driving"),
@@ -100,6 +105,13 @@ def topic(name: str) -> Topic:
         return TOPICS[name]
     except KeyError:
         raise ValueError(f"unknown topic {name!r}; known: {', '.join(TOPICS)}") from None
+
+
+def nominal_rate_hz(topic_name: str, desc: RobotDescription) -> float:
+    """The rate ``topic_name`` is published at (Hz; 0 = on demand): the key table's, or for a
+    sensor's topic that sensor's ``rate_hz`` in the robot description."""
+    t = topic(topic_name)
+    return getattr(desc.sensors, t.sensor).rate_hz if t.sensor else t.rate_hz
 
 
 def key(ns: str, topic_name: str) -> str:

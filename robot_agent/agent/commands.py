@@ -1,0 +1,91 @@
+"""What each operator command asks for, checked before the loop acts on it: pure, no state, no I/O.
+
+A check returns the request in the loop's units (rad, rad/s, m; goals in odom) or raises
+:class:`Refused` with the text the operator reads on ``status``. Whether the robot may do it now
+(static-only reconfiguration, the e-stop, the watchdog) is the supervisor's decision
+(robot_agent.control.supervisor), taken after these checks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from robot_agent.agent.robot import ARM, LEGS
+from robot_agent.description import RobotDescription
+from robot_agent.wire import messages as m
+
+POSE_SOURCES = ("ground_truth", "odometry")
+
+
+class Refused(Exception):
+    """A command that is not obeyed; ``str()`` is its outcome, "refused: " and the reason."""
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    command: str
+    text: str  # "accepted" or "refused: ..."
+
+    @property
+    def refused(self) -> bool:
+        return self.text != "accepted"
+
+
+def leg_targets(msg: Any, current: tuple[float, float]) -> tuple[float, float]:
+    """The leg angles (rad) cmd_legs asks for; a leg it does not name keeps its ``current`` target."""
+    given = m.joint_positions(msg)
+    unknown = sorted(set(given) - set(LEGS))
+    if unknown:
+        raise Refused(f"refused: cmd_legs names {', '.join(unknown)}; only leg_1 and leg_2")
+    if not given:
+        raise Refused("refused: cmd_legs gives no leg_1 or leg_2 position")
+    return given.get("leg_1", current[0]), given.get("leg_2", current[1])
+
+
+def arm_targets(msg: Any, *, has_lift: bool) -> dict[str, float]:
+    """The arm joints (rad) cmd_arm names; an arm_lift target needs an arm-lift actuator."""
+    given = m.joint_positions(msg)
+    unknown = sorted(set(given) - set(ARM))
+    if unknown:
+        raise Refused(f"refused: cmd_arm names {', '.join(unknown)}; only arm_lift, pan and tilt")
+    if not given:
+        raise Refused("refused: cmd_arm gives no arm_lift, pan or tilt position")
+    if "arm_lift" in given and not has_lift:
+        raise Refused("refused: the arm lift actuator is not connected on this robot")
+    return given
+
+
+def check_sweep(desc: RobotDescription, msg: Any) -> None:
+    """A cmd_scan's pan range within the pan limits and its rate within the pan-tilt rate."""
+    lo, hi = (math.radians(v) for v in (desc.limits.pan_deg.lo, desc.limits.pan_deg.hi))
+    for name, v in (("pan_from", msg.pan_from_rad), ("pan_to", msg.pan_to_rad)):
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise Refused(f"refused: scan {name} {v:.3f} rad is outside the pan range "
+                          f"[{lo:.3f}, {hi:.3f}] rad")
+    rate_max = math.radians(desc.limits.pan_tilt_rate_deg)
+    if not (math.isfinite(msg.rate_rad_s) and 0 < msg.rate_rad_s <= rate_max):
+        raise Refused(f"refused: scan rate {msg.rate_rad_s:.3f} rad/s must be in (0, {rate_max:.3f}] rad/s")
+
+
+def goal_pose(desc: RobotDescription, msg: Any, x: Any) -> tuple[float, float, float]:
+    """A cmd_goal's (x, y, yaw) in odom (m, rad), within reach of the robot at pose ``x``."""
+    if msg.header.frame_id not in ("", "odom"):
+        raise Refused(f"refused: goal frame {msg.header.frame_id!r}; goals are in odom")
+    gx, gy, theta = m.pose_stamped_to_xy_yaw(msg)
+    if not all(math.isfinite(v) for v in (gx, gy, theta)):
+        raise Refused("refused: goal pose is not finite")
+    reach = desc.control.goal_reach_m
+    if not math.hypot(gx - x[0], gy - x[1]) <= reach:  # an overflow to inf is refused too
+        raise Refused(f"refused: goal ({gx:.4g}, {gy:.4g}) m is farther than the {reach:g} m "
+                      "a goal may be from the robot")
+    return gx, gy, theta
+
+
+def check_pose_source(name: str, *, has_truth: bool) -> None:
+    """One of :data:`POSE_SOURCES`, and ground truth only where the robot has one."""
+    if name not in POSE_SOURCES:
+        raise Refused(f"refused: pose source {name!r} is not one of {', '.join(POSE_SOURCES)}")
+    if name == "ground_truth" and not has_truth:
+        raise Refused("refused: ground truth exists only on the simulated robot")

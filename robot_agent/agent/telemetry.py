@@ -1,0 +1,65 @@
+"""The agent's telemetry as wire messages (robot_agent.wire.messages): the robot's state, and its
+sensors' readings, turned into messages here and nowhere else.
+
+Frames (SPEC 1 and 7): odom -> base_link is the published pose x = [p_x, p_y, theta, phi_1,
+phi_2] (base_link at wheel-centre height); base_link -> each sensor frame follows from the joint
+positions (robot_agent.model.frames). A reading is placed with the published pose, the map's
+frame, never with a simulator's hidden truth. Units: m, rad, rad/s; stamps in s, robot clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from robot_agent.agent.robot import JOINT_NAMES
+from robot_agent.description import RobotDescription
+from robot_agent.model import frames
+from robot_agent.model.detector import GammaReading
+from robot_agent.sensors import LidarScan, Reading
+from robot_agent.wire import messages as m
+
+
+def state_messages(
+    desc: RobotDescription,
+    now: float,
+    x: np.ndarray,
+    twist: tuple[float, float, float],
+    joints: frames.JointPositions,
+    wheel_angles: Sequence[float],
+    velocities: Sequence[float],
+) -> list[tuple[str, Any]]:
+    """(topic, message) of odom, joint_states and tf at ``now``: pose x, body twist (vx, vy, wz),
+    and every joint's position and velocity (``velocities`` in JOINT_NAMES order)."""
+    positions = [*wheel_angles, joints.leg_1, joints.leg_2, joints.arm_lift, joints.pan, joints.tilt]
+    base = m.transform_stamped(now, "odom", "base_link", (x[0], x[1], desc.geometry.wheel_radius),
+                               m.quaternion_from_yaw(x[2]))
+    tfs = [base]
+    for name, t in frames.sensor_frames_in_base(desc, joints).items():
+        q = frames.quaternion_xyzw(t[:3, :3])
+        tfs.append(m.transform_stamped(now, "base_link", name, tuple(t[:3, 3]), m.quaternion(*q)))
+    return [
+        ("odom", m.odometry(now, x[0], x[1], x[2], *twist)),
+        ("joint_states", m.joint_state(JOINT_NAMES, positions, velocities, stamp_s=now)),
+        ("tf", m.tf_message(tfs)),
+    ]
+
+
+def reading_message(desc: RobotDescription, frame: str, reading: Reading, x: np.ndarray,
+                    joints: frames.JointPositions) -> Any:
+    """The message of one sensor reading taken in ``frame``, the robot at pose x with ``joints``."""
+    if isinstance(reading, LidarScan):
+        return m.laser_scan(reading.stamp, frame, reading.angle_min, reading.angle_increment, reading.ranges,
+                            reading.range_min, reading.range_max, scan_time=reading.scan_time)
+    if isinstance(reading, GammaReading):
+        # The detector sits at its frame's origin looking along +x (robot_agent.sensors): the
+        # reading's pose is that frame's, in odom.
+        t = frames.base_in_odom(desc, *x[:3]) @ frames.sensor_frames_in_base(desc, joints)[frame]
+        q = frames.quaternion_xyzw(t[:3, :3])
+        rate = reading.counts / reading.live_time_s if reading.live_time_s > 0 else 0.0
+        return m.gamma_counts(reading.stamp, reading.counts, reading.interval_s, reading.live_time_s, rate,
+                              m.pose(*t[:3, 3], orientation=m.quaternion(*q)),
+                              desc.sensors.gamma.collimator_fwhm_deg)
+    raise TypeError(f"no wire message for a {type(reading).__name__} reading")
