@@ -16,10 +16,12 @@ from mirrax.commands import CommandError
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("agent", help="run the robot agent (on the robot, or --sim)")
     p.add_argument("--sim", action="store_true", help="drive the simulated MIRRAX in a simulated facility")
-    p.add_argument("--world", type=Path, default=None, metavar="FILE", help="--sim only: world file, folder or name in assets/worlds (default: the sealed cell)")
+    p.add_argument("--world", type=Path, default=None, metavar="FILE",
+                   help="--sim only: world file, folder or name in assets/worlds (default: the sealed cell)")
     p.add_argument("--servos", default=None, metavar="URL",
                    help="servo bus: 'sim' or 'dynamixel:/dev/ttyUSB0[?baud=1000000]' (default: sim with --sim)")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control loop rate (default: the description's)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="control loop rate (default: the description's)")
     p.add_argument("--pose-source", choices=("ground_truth", "odometry"), default=None,
                    help="pose published on odom (default: ground_truth in sim, odometry on hardware)")
     p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
@@ -30,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_zenoh_arguments(p, listen_default=True)
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this many seconds")
+    p.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), default="INFO",
+                   help="log level on stderr (default INFO)")
     p.set_defaults(func=run)
 
 
@@ -61,14 +65,14 @@ def zenoh_options(args: argparse.Namespace, *, agent: bool):
 
 
 def build_agent(args: argparse.Namespace, wire=None):
-    """The Agent the options ask for (shared with ``mirrax demo``)."""
+    """The Agent the options ask for (shared with ``mirrax demo``): the simulated robot's parts
+    with ``--sim``, else the robot's own, which today are its servo bus alone (no drivers yet for
+    its LiDARs, detector or arm lift: no scans or gamma, and arm_lift targets are refused)."""
     from robot_agent.agent.clock import SimClock, WallClock
     from robot_agent.agent.loop import Agent
-    from robot_agent.agent.simulated import SimulatedMirrax
+    from robot_agent.agent.robot import Robot
     from robot_agent.description import DescriptionError, load_description
     from robot_agent.servos.bus import ServoError, open_bus
-    from robot_agent.sim.body import SlipModel
-    from robot_agent.sim.world import WorldError, load_world
 
     try:
         desc = load_description(args.description)
@@ -79,7 +83,11 @@ def build_agent(args: argparse.Namespace, wire=None):
     if args.time_scale < 0:
         raise CommandError(f"--time-scale must be >= 0, got {args.time_scale}")
     try:
-        if args.sim:
+        if args.sim:  # the simulator (Open3D and all) is imported only for the simulated robot
+            from robot_agent.agent.simulated import SimulatedMirrax
+            from robot_agent.sim.body import SlipModel
+            from robot_agent.sim.world import load_world  # its WorldError is a ValueError
+
             # At real speed the wall clock paces the loop (late ticks are skipped, not slowed);
             # other scales run simulated time.
             clock = WallClock() if args.time_scale == 1.0 else SimClock(start=time.time(), time_scale=args.time_scale)
@@ -87,17 +95,18 @@ def build_agent(args: argparse.Namespace, wire=None):
             bus = None if args.servos in (None, "sim") else open_bus(args.servos, desc)
             sim = SimulatedMirrax(desc, world, clock.now, slip=SlipModel(args.slip, args.odometry_noise),
                                   seed=args.seed, bus=bus)
-            return Agent(desc, sim.bus, clock, wire=wire, sim=sim, pose_source=args.pose_source, rate_hz=args.rate)
-        bus = open_bus(args.servos, desc)
-        return Agent(desc, bus, WallClock(), wire=wire, pose_source=args.pose_source or "odometry", rate_hz=args.rate)
-    except (WorldError, ServoError, ValueError) as exc:
+            return Agent(desc, sim.robot, clock, wire=wire, pose_source=args.pose_source, rate_hz=args.rate)
+        robot = Robot(open_bus(args.servos, desc))
+        return Agent(desc, robot, WallClock(), wire=wire, pose_source=args.pose_source or "odometry",
+                     rate_hz=args.rate)
+    except (ServoError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
 
 
 def run(args: argparse.Namespace) -> int:
     from robot_agent.wire.session import Bus, SessionError
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     options = zenoh_options(args, agent=True)
     try:
         wire = Bus.open(options, args.ns)
@@ -109,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     agent.start()
     where = ", ".join(options.listen or options.connect)
-    print(f"mirrax agent: {'simulated robot' if agent.sim else agent.servos.url} on {where}, namespace {args.ns!r}",
-          file=sys.stderr, flush=True)
+    robot = "simulated robot" if args.sim else agent.servos.url
+    print(f"mirrax agent: {robot} on {where}, namespace {args.ns!r}", file=sys.stderr, flush=True)
     try:
         stop.wait(args.duration)
     finally:
