@@ -33,25 +33,30 @@ class Outcome:
         return self.text != "accepted"
 
 
+def _named_joints(command: str, msg: Any, allowed: tuple[str, ...]) -> dict[str, float]:
+    """The positions (rad) a JointState command gives, refused unless it names only ``allowed``."""
+    given = m.joint_positions(msg)
+    unknown = sorted(set(given) - set(allowed))
+    if unknown:
+        raise Refused(f"refused: {command} names {', '.join(unknown)}; only {_listed(allowed)}")
+    if not given:
+        raise Refused(f"refused: {command} gives no {_listed(allowed, 'or')} position")
+    return given
+
+
+def _listed(names: tuple[str, ...], last: str = "and") -> str:
+    return f"{', '.join(names[:-1])} {last} {names[-1]}"
+
+
 def leg_targets(msg: Any, current: tuple[float, float]) -> tuple[float, float]:
     """The leg angles (rad) cmd_legs asks for; a leg it does not name keeps its ``current`` target."""
-    given = m.joint_positions(msg)
-    unknown = sorted(set(given) - set(LEGS))
-    if unknown:
-        raise Refused(f"refused: cmd_legs names {', '.join(unknown)}; only leg_1 and leg_2")
-    if not given:
-        raise Refused("refused: cmd_legs gives no leg_1 or leg_2 position")
+    given = _named_joints("cmd_legs", msg, LEGS)
     return given.get("leg_1", current[0]), given.get("leg_2", current[1])
 
 
 def arm_targets(msg: Any, *, has_lift: bool) -> dict[str, float]:
     """The arm joints (rad) cmd_arm names; an arm_lift target needs an arm-lift actuator."""
-    given = m.joint_positions(msg)
-    unknown = sorted(set(given) - set(ARM))
-    if unknown:
-        raise Refused(f"refused: cmd_arm names {', '.join(unknown)}; only arm_lift, pan and tilt")
-    if not given:
-        raise Refused("refused: cmd_arm gives no arm_lift, pan or tilt position")
+    given = _named_joints("cmd_arm", msg, ARM)
     if "arm_lift" in given and not has_lift:
         raise Refused("refused: the arm lift actuator is not connected on this robot")
     return given
