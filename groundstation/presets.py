@@ -30,7 +30,8 @@ LEG_PRESETS: tuple[LegPreset, ...] = (
     LegPreset(label="U", phi1_deg=0.0, phi2_deg=0.0, note="widest stance, most stable"),
     LegPreset(label="Trapezoid", phi1_deg=70.0, phi2_deg=-70.0, note="narrower, still well controllable"),
     LegPreset(label="Z", phi1_deg=70.0, phi2_deg=-120.0, note="offset legs"),
-    LegPreset(label="L (port)", phi1_deg=90.0, phi2_deg=0.0, note="rear leg along the body: enter a port"),
+    # The paper folds the front leg first to approach a port; the rear leg follows only at the wall.
+    LegPreset(label="L (port)", phi1_deg=0.0, phi2_deg=-90.0, note="front leg along the body: approach a port"),
     LegPreset(label="Straight", phi1_deg=90.0, phi2_deg=-90.0, note="port transit only (0.123 m wide)"),
 )
 

@@ -101,7 +101,7 @@ def test_present_states_come_back_converted(bus: DynamixelBus, emu: BusEmulator)
     assert w.fresh and w.fault == ServoFault.OK and w.torque
     assert w.velocity == pytest.approx(42 * UNIT * 3)  # 3.0216 rad/s at the wheel
     assert w.current == pytest.approx(100 * 2.69e-3)  # 0.269 A
-    assert w.voltage == pytest.approx(14.8)
+    assert w.voltage == pytest.approx(bus.desc.battery.nominal_v)
     assert w.temperature == 30.0
     assert (before - 2) * TICK * 3 <= w.position <= (after + 2) * TICK * 3
     assert s["leg_1"].position == pytest.approx(3000 * TICK / 3)  # 0.767 rad

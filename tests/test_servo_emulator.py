@@ -119,7 +119,8 @@ def test_read_write_and_motion(emu: BusEmulator, sdk, desc) -> None:  # noqa: AN
     assert ph.read2ByteTxRx(port, 1, reg(desc, "model_number")) == (1020, COMM_SUCCESS, 0)
     assert ph.read1ByteTxRx(port, 3, 8) == (3, COMM_SUCCESS, 0)  # Baud Rate code 3 = 1 Mbps
     assert ph.read1ByteTxRx(port, 3, 7) == (3, COMM_SUCCESS, 0)  # ID
-    assert ph.read2ByteTxRx(port, 2, reg(desc, "present_input_voltage")) == (148, COMM_SUCCESS, 0)  # 14.8 V
+    volts = round(desc.battery.nominal_v / desc.servos.voltage_unit_v)  # the healthy supply, 0.1 V units
+    assert ph.read2ByteTxRx(port, 2, reg(desc, "present_input_voltage")) == (volts, COMM_SUCCESS, 0)
     # position mode (the XM430 default): torque on, goal 1000 ticks, it gets there
     assert ph.write4ByteTxRx(port, 7, reg(desc, "goal_position"), 1000) == (COMM_SUCCESS, 0)
     assert ph.write1ByteTxRx(port, 7, reg(desc, "torque_enable"), 1) == (COMM_SUCCESS, 0)
@@ -181,7 +182,8 @@ def test_sync_write_and_sync_read(emu: BusEmulator, sdk, desc) -> None:  # noqa:
         block.addParam(i)
     assert block.txRxPacket() == COMM_SUCCESS
     assert [block.getData(i, reg(desc, "present_temperature"), 1) for i in range(1, 9)] == [30] * 8
-    assert [block.getData(i, reg(desc, "present_input_voltage"), 2) for i in range(1, 9)] == [148] * 8
+    volts = round(desc.battery.nominal_v / desc.servos.voltage_unit_v)
+    assert [block.getData(i, reg(desc, "present_input_voltage"), 2) for i in range(1, 9)] == [volts] * 8
     assert emu.stats.by_instruction["SYNC_READ"] == 2 and emu.stats.by_instruction["SYNC_WRITE"] == 1
 
 
