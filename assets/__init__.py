@@ -1,3 +1,4 @@
 """Package data, importable as ``mirrax_assets``: the robot description (``mirrax.toml``), the
-worlds (``worlds/``) and the message definitions (``msg/``). Found with importlib.resources, so
+worlds (``worlds/``), the message definitions (``msg/``) and the Zenoh
+security profiles (``zenoh/``). Found with importlib.resources, so
 an installed copy works as well as the checkout."""

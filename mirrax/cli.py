@@ -24,6 +24,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "mirrax.commands.record",
     "mirrax.commands.review",
     "mirrax.commands.export",
+    "mirrax.commands.zenoh_certs",
 )
 
 
