@@ -418,6 +418,8 @@ def test_the_agent_stays_latched_when_a_stranger_releases(zset: ZenohSecuritySet
 
         station.publish("estop", m.bool_msg(False))  # the station alone may release it
         statuses.wait(lambda s: not s.estop)
+        # its start-up line names where it really listens: the profile's endpoint, not our default
+        assert f"simulated robot on {zset.endpoint}," in (tmp_path / "agent.stderr").read_text()
     finally:
         agent.terminate()
         try:

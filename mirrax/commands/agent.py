@@ -104,7 +104,7 @@ def build_agent(args: argparse.Namespace, wire=None):
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot_agent.wire.session import Bus, SessionError
+    from robot_agent.wire.session import Bus, SessionError, effective_endpoints
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     options = zenoh_options(args, agent=True)
@@ -117,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     agent.start()
-    where = ", ".join(options.listen or options.connect)
+    listen, connect = effective_endpoints(options)  # a --zenoh-config file's, where it sets them
+    where = ", ".join(listen or connect)
     robot = "simulated robot" if args.sim else agent.servos.url
     print(f"mirrax agent: {robot} on {where}, namespace {args.ns!r}", file=sys.stderr, flush=True)
     try:

@@ -175,6 +175,13 @@ def build_config(options: ZenohOptions) -> zenoh.Config:
     return config
 
 
+def effective_endpoints(options: ZenohOptions) -> tuple[list[str], list[str]]:
+    """(listen, connect) endpoints a session of ``options`` uses: a config file's, where it sets
+    them, else ours (for start-up lines that say where the robot really is)."""
+    config = build_config(options)
+    return list(_get(config, "listen/endpoints") or []), list(_get(config, "connect/endpoints") or [])
+
+
 def open_session(options: ZenohOptions | None = None) -> zenoh.Session:
     """Open a Zenoh session for ``options`` (default: a tool's, connecting to the local agent).
 
