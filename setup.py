@@ -17,5 +17,8 @@ asset_packages = ["mirrax_assets"] + [
 setup(
     packages=[*find_packages(include=["robot_agent*", "groundstation*", "mirrax*"]), *asset_packages],
     package_dir={"mirrax_assets": "assets"},
-    package_data={name: ["*"] for name in asset_packages},
+    package_data={
+        **{name: ["*"] for name in asset_packages},
+        "robot_agent.servos.dynamixel": ["*.toml"],  # the control tables
+    },
 )
