@@ -55,7 +55,10 @@ def emu(desc, tmp_path: Path) -> Iterator[BusEmulator]:  # noqa: ANN001
 
 @pytest.fixture
 def sdk(emu: BusEmulator, desc) -> Iterator[tuple[PortHandler, PacketHandler]]:  # noqa: ANN001
-    port = PortHandler(emu.path)
+    """The SDK over the pty, through the driver's port (the SDK's own, with the status timeout set):
+    on a loaded machine the emulator's thread may answer later than the SDK's few-millisecond
+    default, which is then a comm error, not what these tests are about (CI, load 14)."""
+    port = TimedPortHandler(emu.path, PATIENT_MS)
     assert port.setBaudRate(desc.servos.baud)  # opens the pty at 1 Mbps: a standard termios rate
     yield port, PacketHandler(desc.servos.protocol)
     port.closePort()
@@ -104,14 +107,16 @@ def test_ping_every_id_model_1020(emu: BusEmulator, sdk) -> None:  # noqa: ANN00
     assert emu.stats.replies == 8
 
 
-def test_unknown_id_times_out(emu: BusEmulator, sdk) -> None:  # noqa: ANN001
-    port, ph = sdk
+def test_unknown_id_times_out(emu: BusEmulator, desc) -> None:  # noqa: ANN001
+    port, ph = PortHandler(emu.path), PacketHandler(desc.servos.protocol)  # the SDK's own timeout
+    assert port.setBaudRate(desc.servos.baud)
     t0 = time.perf_counter()
     model, result, _ = ph.ping(port, 9)
     elapsed = time.perf_counter() - t0
     assert (model, result) == (0, COMM_RX_TIMEOUT)
     assert 0.02 < elapsed < 0.2  # the SDK's own 2 x 16 ms + 2 ms
     assert emu.stats.replies == 0
+    port.closePort()
 
 
 def test_read_write_and_motion(emu: BusEmulator, sdk, desc) -> None:  # noqa: ANN001
