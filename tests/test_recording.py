@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader as RosbagsReader
+from waiting import until
 
 from groundstation.recording.live import NamespaceRecorder
 from groundstation.recording.reader import MissionFileError, inspect, read_messages
@@ -104,7 +105,13 @@ def test_killed_recorder_is_readable_and_repairable(desc, robot, tmp_path):
     proc = subprocess.Popen([MIRRAX, "record", "--out", str(path), "--ns", "rec", "--connect", endpoint],
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(4.0)
+        def recorded() -> bool:  # a few closed chunks on disk (the recorder may be slow to start)
+            try:
+                return inspect(path).messages > 100
+            except MissionFileError:
+                return False
+
+        assert until(recorded, 90.0, 0.2), "the recorder wrote nothing worth killing"
         killed_at = time.time_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
