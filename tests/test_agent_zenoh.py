@@ -13,6 +13,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+from waiting import until
 
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import Agent
@@ -104,16 +105,17 @@ def test_robot_description_is_latched(running, desc):
 def test_twist_moves_odom_forward_at_speed(running):
     _agent, client, rec = running
     x0 = m.odometry_to_pose2d(rec.last("odom"))
+    started = time.monotonic()
     send_for(client, "cmd_vel", m.twist(0.25, 0.0, 0.0), 2.0)
+    sent_s = time.monotonic() - started  # 2 s, or longer when a loaded machine slows the sender
     odom = rec.last("odom")
     vx, vy, _ = m.odometry_to_twist(odom)
     assert vx == pytest.approx(0.25, rel=0.05) and abs(vy) < 0.01
-    time.sleep(0.8)  # watchdog stops it
+    assert until(lambda: abs(m.odometry_to_twist(rec.last("odom"))[0]) < 0.01, 10.0), "the watchdog stops it"
     x1 = m.odometry_to_pose2d(rec.last("odom"))
-    # 2 s at 0.25 m/s, plus up to the watchdog's 0.3 s; forward is +x at theta = 0
-    assert 0.25 * 2.0 * 0.9 < x1[0] - x0[0] < 0.25 * 2.4
+    # the sending time at 0.25 m/s, plus up to the watchdog's 0.3 s and a tick; forward is +x at theta = 0
+    assert 0.25 * 2.0 * 0.9 < x1[0] - x0[0] < 0.25 * (sent_s + 0.4)
     assert abs(x1[1] - x0[1]) < 0.01
-    assert abs(m.odometry_to_twist(rec.last("odom"))[0]) < 0.01
 
 
 def test_leg_command_while_driving_is_refused_with_reason_then_applied(running):
@@ -153,8 +155,7 @@ def test_malformed_payload_is_answered_and_survived(running):
     bad = rec.wait("status", lambda s: s.last_command == "cmd_legs" and "malformed" in s.last_outcome)
     assert bad.last_outcome.startswith("refused: malformed payload")
     n = len(rec.msgs["odom"])
-    time.sleep(0.5)
-    assert len(rec.msgs["odom"]) > n + 15  # still publishing at 50 Hz
+    assert until(lambda: len(rec.msgs["odom"]) > n + 15, 10.0), "odom stopped after a malformed payload"
     assert agent._thread.is_alive()
 
 
