@@ -20,16 +20,14 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 from mirrax.commands import CommandError
-from mirrax.commands.station import add_web_arguments, start_station, stop_station
+from mirrax.commands.station import add_web_arguments, start_station, stop_station, wait_for_signal
 
 AGENT_READY_TIMEOUT_S = 120.0  # loading the world's meshes and the ray caster, on a busy machine
 AGENT_STOP_TIMEOUT_S = 10.0
-AGENT_POLL_S = 0.5  # how soon the demo notices that its agent died
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -98,7 +96,8 @@ def start_agent(args: argparse.Namespace, endpoint: str) -> subprocess.Popen:
         finally:
             probe.close()
         if proc.poll() is not None:
-            raise CommandError(f"the simulated agent exited with code {proc.returncode} before it was ready")
+            code = proc.returncode
+            raise CommandError(f"the simulated agent exited with code {code} before it was ready (its reason is above)")
         raise CommandError(f"the simulated agent did not answer on {endpoint} within {AGENT_READY_TIMEOUT_S:.0f} s")
     except BaseException:  # Ctrl-C while it starts, too: never leave the agent running alone
         stop_agent(proc)
@@ -116,20 +115,6 @@ def stop_agent(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
-def _wait_for_signal_or_exit(proc: subprocess.Popen, duration: float | None) -> bool:
-    """Until SIGINT/SIGTERM or ``duration``: True; False as soon as the agent process ends."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    end = None if duration is None else time.monotonic() + duration
-    while not stop.wait(AGENT_POLL_S):
-        if proc.poll() is not None:
-            return False
-        if end is not None and time.monotonic() >= end:
-            break
-    return True
-
-
 def run(args: argparse.Namespace) -> int:
     from robot_agent.description import DescriptionError, load_description
     from robot_agent.wire.session import ZenohOptions, free_tcp_port
@@ -141,8 +126,6 @@ def run(args: argparse.Namespace) -> int:
         desc = load_description(Path(args.description) if args.description else None)
     except DescriptionError as exc:
         raise CommandError(str(exc)) from None
-    if args.time_scale < 0:
-        raise CommandError(f"--time-scale must be >= 0, got {args.time_scale}")
     zport = args.zenoh_port
     if zport == 0 or not _port_free(zport):
         if zport:
@@ -158,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         log.info("simulated agent (pid %d) on %s, namespace %r", proc.pid, endpoint, args.ns)
         if recording is not None:
             print(f"mirrax demo: recording to {recording.recorder.path}", file=sys.stderr, flush=True)
-        if not _wait_for_signal_or_exit(proc, args.duration):
+        if not wait_for_signal(args.duration, until=lambda: proc.poll() is not None):
             print(f"mirrax demo: the simulated agent exited with code {proc.returncode}; stopping",
                   file=sys.stderr, flush=True)
             return 1

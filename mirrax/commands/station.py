@@ -6,6 +6,8 @@ import argparse
 import logging
 import signal
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mirrax.commands import CommandError
@@ -99,11 +101,24 @@ def stop_station(link, app, recording) -> None:
         link.close()
 
 
-def wait_for_signal(duration: float | None = None) -> None:
+POLL_S = 0.5  # how soon a watched condition (e.g. the demo's agent died) is noticed
+
+
+def wait_for_signal(duration: float | None = None, *, until: Callable[[], bool] | None = None) -> bool:
+    """Wait for SIGINT/SIGTERM or ``duration`` seconds: True. False as soon as ``until()`` holds."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    stop.wait(duration)
+    if until is None:
+        stop.wait(duration)
+        return True
+    end = None if duration is None else time.monotonic() + duration
+    while not stop.wait(POLL_S):
+        if until():
+            return False
+        if end is not None and time.monotonic() >= end:
+            break
+    return True
 
 
 def run(args: argparse.Namespace) -> int:
