@@ -133,6 +133,17 @@ class Arm(_Model):
     lever_length: Positive
     pan_to_tilt: NonNegative
     tilt_to_sensor: NonNegative
+    # The sensor head (pan unit and top LiDAR) as a solid for 3D clearance: a vertical cylinder
+    # about the pan axis, head_radius wide and head_height tall from the lever tip.
+    head_radius: Positive
+    head_height: Positive
+
+    @model_validator(mode="after")
+    def _sensor_inside_head(self) -> Arm:
+        if not self.pan_to_tilt + self.tilt_to_sensor <= self.head_height:
+            raise ValueError(f"the top LiDAR ({self.pan_to_tilt + self.tilt_to_sensor} m above the lever tip) "
+                             f"must lie inside the head ({self.head_height} m tall)")
+        return self
 
 
 class Control(_Model):

@@ -134,7 +134,11 @@ def test_straight_line_needs_port_transit(agent):
     assert agent.x[3] == pytest.approx(90 * DEG, abs=DEG)
 
 
-def test_enters_the_cell_through_the_port_only_in_the_straight_line(desc, world):
+def test_driven_blind_even_the_straight_line_meets_the_port_rim(desc, world):
+    """The port is checked in 3D: a wheel has about 2 mm to spare in the round port, and the
+    reconfiguration to the straight line moves the base by more, so driving straight on after it
+    stops at the rim (the port-transit assistant lines the robot up: tests/test_port_transit_e2e.py).
+    The trapezoid is stopped at the wall face."""
     def attempt(legs_deg, port_transit):
         clock = SimClock()
         sim = SimulatedMirrax(desc, world, clock.now)
@@ -144,9 +148,9 @@ def test_enters_the_cell_through_the_port_only_in_the_straight_line(desc, world)
         return agent
 
     line = attempt((90, -90), True)
-    half_length = desc.geometry.l1 + desc.geometry.l3 + desc.geometry.wheel_width / 2
-    assert truth(line)[0] > 0.5 + half_length  # wholly past the wall's far face
-    assert not line._collision
+    front = desc.geometry.l1 + desc.geometry.l3 + desc.geometry.wheel_width / 2
+    assert -front - 0.01 < truth(line)[0] < 0.5 - front  # its front wheel at the port, not through it
+    assert line._collision == ["port_wall"]
     trapezoid = attempt((70, -70), False)
     assert truth(trapezoid)[0] < 0.0
     assert trapezoid._collision == ["port_wall"]

@@ -113,6 +113,25 @@ def test_robot_fits_the_port_straight_but_not_in_the_u(world, desc):
     assert world.collides(line_up) == ["port_wall"]
 
 
+def test_slices_hold_the_round_port_at_every_height(world):
+    """World.slices: sections at many heights side by side; at each, the port is the chord gap."""
+    heights = (0.005, 0.04, LAYOUT.port_centre_z, 0.13, 0.149)
+    slices = world.slices(heights)
+    assert world.slices(list(heights)) is slices  # built once
+    x0, x1 = LAYOUT.wall_x
+    r = LAYOUT.port_radius
+    for k, z in enumerate(heights):
+        dx = float(slices.shifted(np.array([k]))[0])
+        chord = 2 * math.sqrt(r * r - (z - r) ** 2)
+        inside = shapely.box(x0 + dx, -0.45 * chord, x1 + dx, 0.45 * chord)
+        across = shapely.box(x0 + dx, -0.55 * chord, x1 + dx, 0.55 * chord)
+        assert slices.hits(np.array([inside]))[1].tolist() == [], z
+        assert set(slices.hits(np.array([across]))[1]) == {"port_wall"}, z  # both sides of the port
+        # a shape in its own slice meets nothing of its neighbours'
+        assert slices.hits(np.array([shapely.box(x0 + dx, 1.0, x1 + dx, 1.1)]))[1].tolist() == ["port_wall"]
+    assert slices.stride > 2 * (world.bounds[1, 0] - world.bounds[0, 0])
+
+
 def test_start_has_a_metre_of_clearance(world, desc):
     s = world.start
     assert s.legs == (0.0, 0.0)

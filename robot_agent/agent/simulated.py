@@ -5,7 +5,7 @@ interfaces as the real robot's (robot_agent.agent.robot): a
 :class:`~robot_agent.servos.sim.SimServoBus` on the agent's clock (or any other bus, e.g. the real
 driver on the bus emulator), the arm lift, and the two LiDARs and the gamma detector as sensors.
 Only the simulator has the other two: the ground truth, and the physics step the loop calls after
-each bus read, which moves the body with the measured rates (slip and collisions included). The
+each bus read, which moves the body with the measured rates (slip and 3D collisions included). The
 sensors sample the world from the true pose, as real ones would; odom is the simulator's world
 frame, z up, m and rad.
 """
@@ -26,6 +26,7 @@ from robot_agent.sensors import DETECTOR_BORESIGHT, DETECTOR_POSITION, LidarScan
 from robot_agent.servos.bus import ServoBus, ServoState
 from robot_agent.servos.sim import SimServoBus
 from robot_agent.sim.body import SimulatedBody, SlipModel
+from robot_agent.sim.clearance import RobotClearance
 from robot_agent.sim.gamma import GammaModel
 from robot_agent.sim.lidar import LidarModel
 from robot_agent.sim.raycast import Raycaster
@@ -45,6 +46,11 @@ class SimArmLift:
 
     def set_goal(self, elevation: float) -> None:
         self.goal = min(max(elevation, self.lo), self.hi)
+
+    def stall(self, elevation: float) -> None:
+        """The lever met something: it stays at ``elevation`` this step."""
+        self.position = elevation
+        self.velocity = 0.0
 
     def step(self, dt: float) -> None:
         err = self.goal - self.position
@@ -126,9 +132,11 @@ class SimulatedMirrax:
         start = np.array([s.x, s.y, s.theta, s.legs[0], s.legs[1]])
         # The servos: in process, or any other bus (e.g. the real driver on the bus emulator).
         self.bus = bus or SimServoBus(desc, clock=clock_now, initial={"leg_1": s.legs[0], "leg_2": s.legs[1]})
-        self.body = SimulatedBody(desc, start, collides=world.collides, slip=slip,
-                                  rng=np.random.default_rng(seed))
         self.arm_lift = SimArmLift(desc)
+        # 3D: wheels, tubes and the sensor head at the arm's lift against the world's solids.
+        self.clearance = RobotClearance(desc, world)
+        self.body = SimulatedBody(desc, start, collides=lambda x: self.clearance.collides(x, self.arm_lift.position),
+                                  slip=slip, rng=np.random.default_rng(seed))
         self.raycaster = Raycaster(world)
         rng = np.random.default_rng(seed + 1)  # both LiDARs draw their noise from one stream
         now = clock_now()
@@ -142,12 +150,22 @@ class SimulatedMirrax:
                            arm_lift=self.arm_lift, ground_truth=self.body, physics=self)
 
     def step(self, dt: float, states: Mapping[str, ServoState]) -> list[str]:
-        """Move the body by dt with the servos' measured state; returns the solids hit (if any)."""
+        """Move the arm lift and the body by dt with the servos' measured state; returns the solids
+        hit (if any). A lever that would lift the head into a solid stalls there."""
+        lift = self.arm_lift.position
         self.arm_lift.step(dt)
+        stalled: list[str] = []
+        if self.arm_lift.position != lift:
+            stalled = self.clearance.collides(self.body.x, self.arm_lift.position)
+            if stalled and not self.clearance.collides(self.body.x, lift):
+                self.arm_lift.stall(lift)
+            else:
+                stalled = []
         wheels = np.array([states[w].velocity for w in WHEELS])
         legs = np.array([states[leg].position for leg in LEGS])
         leg_rates = np.array([states[leg].velocity for leg in LEGS])
-        return self.body.step(dt, wheels, legs, leg_rates).collided_with
+        hit = self.body.step(dt, wheels, legs, leg_rates).collided_with
+        return sorted({*hit, *stalled})
 
     @property
     def ground_truth(self) -> np.ndarray:

@@ -3,24 +3,24 @@
 The servo layer (simulated or emulated) turns goals into measured wheel rates and leg angles;
 this module moves the robot with them through the forward map, the way the real robot's wheels
 move it. Slip and noise act on the truth only, so wheel odometry, which sees the clean measured
-rates, drifts from it as on hardware. The plan-view outline may not pass through the world's
-solids: a step that would end in a collision is not taken, and the solids hit are reported.
+rates, drifts from it as on hardware. The robot may not pass through the world's solids (checked
+in 3D by the caller's collision check, robot_agent.sim.clearance): a step that would end in a
+collision is not taken, and the solids hit are reported.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from robot_agent.description import RobotDescription
-from robot_agent.model.geometry import outline
 from robot_agent.model.kinematics import KinematicParams, actuation_matrix, forward_map_least_squares
 
-# Given the outline's rectangles as world-frame corner arrays (4x2 each), the names of solids hit.
-CollisionCheck = Callable[[Sequence[np.ndarray]], list[str]]
+# Given a pose x = [p_x, p_y, theta, phi_1, phi_2] in F_I, the names of the solids the robot touches there.
+CollisionCheck = Callable[[np.ndarray], list[str]]
 
 
 @dataclass(slots=True)
@@ -44,13 +44,6 @@ class StepResult:
     @property
     def collided(self) -> bool:
         return bool(self.collided_with)
-
-
-def outline_in_world(desc: RobotDescription, x: np.ndarray) -> list[np.ndarray]:
-    """Corners (4x2) of each outline rectangle at pose x = [p_x, p_y, theta, phi_1, phi_2], in F_I."""
-    c, s = math.cos(x[2]), math.sin(x[2])
-    rot = np.array([[c, -s], [s, c]])
-    return [r.corners() @ rot.T + x[:2] for r in outline(desc, float(x[3]), float(x[4]))]
 
 
 class SimulatedBody:
@@ -94,7 +87,7 @@ class SimulatedBody:
         new[:3] += xdot[:3] * dt
         new[2] = math.remainder(new[2], math.tau)
         new[3:] = leg_angles
-        hit = self.collides(outline_in_world(self.desc, new)) if self.collides else []
+        hit = self.collides(new) if self.collides else []
         if hit:
             # The body stops against the obstacle; the legs are where the servos say they are
             # (a leg swung into a wall is reported the same way and the base does not move).

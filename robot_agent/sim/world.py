@@ -10,13 +10,16 @@ The floor is not a solid in the file: the world adds a slab under z = 0 (``floor
 material named in ``[floor]`` so LiDAR beams that point down find it.
 
 Plan view: ``obstacles_2d(z_lo, z_hi)`` slices every solid at a few heights in the band and takes
-the union of the cross-sections. The robot's plan-view outline (SPEC section 1,
-``robot_agent.model.geometry.outline``) is its extent at the wheel axles, where the round wheels
-are 2 r_w = wheel_length wide; a round 150 mm port is widest near the same height (the wheel's
-circle sits inside the port's circle, both resting on the floor). So collisions are checked in a
-band around the axle height (``robot_collision_band``): there the port shows as a gap of 142 to
-150 mm. A band reaching down to the floor would (correctly, for a square outline) close the
-round port to a slot far narrower than the robot, which is not what the real wheels see.
+the union of the cross-sections; ``collides`` checks plan-view polygons against them. The robot's
+plan-view outline (SPEC section 1, ``robot_agent.model.geometry.outline``) is its extent at the
+wheel axles, so the start pose is checked in a band around the axle height
+(``robot_collision_band``), where the round 150 mm port shows as a gap of 142 to 150 mm.
+
+In 3D: ``slices(heights)`` keeps the sections at many heights side by side in one STRtree. The
+simulated robot's body is checked in those (robot_agent.sim.clearance: the wheels' circles, the
+round tubes and the sensor head at the arm's lift, each cut at every height), which is how the
+round port is met: near the floor a wheel has about 2 mm to spare either side, and only a lowered
+head fits under the port's top.
 
 Minimal world file::
 
@@ -73,6 +76,9 @@ FLOOR_MARGIN_M = 5.0  # how far the floor slab reaches beyond everything else in
 AXLE_BAND_HALF_HEIGHT_M = 0.01
 # Heights sampled in a band by obstacles_2d (at least the two ends).
 BAND_SAMPLES = 5
+# World.slices lays its sections side by side along x with this much room around the solids (m):
+# a shape within it of the world's solids meets only its own slice's sections.
+SLICE_MARGIN_M = 100.0
 
 Name = Annotated[str, Field(min_length=1)]
 
@@ -142,6 +148,29 @@ class Source:
     position: np.ndarray  # (3,) in F_I, metres
     activity_bq: float
     isotope: str = "Cs-137"
+
+
+@dataclass(frozen=True, slots=True)
+class SliceTree:
+    """Plan-view sections of every solid at several heights, in one STRtree: the section at
+    ``heights[k]`` is shifted by ``k * stride`` along x, so one query checks shapes of every slice
+    (each shifted the same way, :meth:`shifted`) against their own slice only."""
+
+    heights: tuple[float, ...]
+    stride: float
+    tree: shapely.STRtree
+    names: np.ndarray  # the solid of each part in the tree
+
+    def shifted(self, slice_index: np.ndarray) -> np.ndarray:
+        """The x shift (m) of each given slice index."""
+        return np.asarray(slice_index, dtype=float) * self.stride
+
+    def hits(self, geometries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(index of the shape, solid name) for every shifted shape that touches a section."""
+        if len(geometries) == 0 or len(self.names) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=object)
+        shape, part = self.tree.query(geometries, predicate="intersects")
+        return shape, self.names[part]
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,6 +270,7 @@ class World:
         self._by_name = {s.name: s for s in self.solids}
         self._trees: dict[tuple[float, float, int], tuple[shapely.STRtree, np.ndarray]] = {}
         self._obstacles: dict[tuple[float, float, int], dict[str, BaseGeometry]] = {}
+        self._slices: dict[tuple[float, ...], SliceTree] = {}
         self._floor: Solid | None = None
         for s in self.solids:
             if s.material not in self.materials:
@@ -339,6 +369,24 @@ class World:
             return []
         hits = tree.query(geoms, predicate="intersects")
         return sorted(set(names[hits[1]].tolist()))
+
+    def slices(self, heights: Sequence[float]) -> SliceTree:
+        """The sections of every solid at each of ``heights`` (m, > 0), side by side (built once
+        per set of heights: the 3D clearance of robot_agent.sim.clearance checks in these)."""
+        key = tuple(float(z) for z in heights)
+        if key not in self._slices:
+            (x0, _, _), (x1, _, _) = self.bounds
+            stride = (x1 - x0) + 2 * SLICE_MARGIN_M
+            parts: list[BaseGeometry] = []
+            names: list[str] = []
+            for k, z in enumerate(key):
+                for name, geom in self.obstacles_2d(z, z).items():
+                    for part in shapely.get_parts(shapely.transform(geom, lambda c, dx=k * stride: c + (dx, 0.0))):
+                        shapely.prepare(part)
+                        parts.append(part)
+                        names.append(name)
+            self._slices[key] = SliceTree(key, stride, shapely.STRtree(parts), np.array(names, dtype=object))
+        return self._slices[key]
 
     def clearance(
         self, polygons: Iterable[BaseGeometry | np.ndarray], band: tuple[float, float] | None = None
