@@ -150,6 +150,9 @@ def test_servo_and_robot_status():
             estop=True,
             port_transit=True,
             pose_source="odometry",
+            assist="transit_port",
+            assist_active=True,
+            assist_step="approach: refining the port axis head-on (3/10 scans)",
             faults=("leg_1: overload",),
             battery_v=14.2,
             gsi=0.2357,
@@ -164,6 +167,8 @@ def test_servo_and_robot_status():
     )
     st_ = roundtrip(report.to_msg())
     assert (st_.mode, st_.estop, st_.port_transit, st_.pose_source) == ("estop", True, True, "odometry")
+    assert (st_.assist, st_.assist_active) == ("transit_port", True)
+    assert st_.assist_step == "approach: refining the port axis head-on (3/10 scans)"
     assert st_.faults == ["leg_1: overload"]
     assert (st_.battery_v, st_.gsi, st_.support_margin_m, st_.footprint_width_m) == (14.2, 0.2357, 0.08, 0.4865)
     assert (st_.last_command, st_.last_outcome, st_.outcome_seq) == ("cmd_legs", "refused: base is moving", 42)
@@ -203,6 +208,11 @@ def test_scan_and_mode_commands():
         m.mode_command("gps")
     with pytest.raises(WireError, match="port_transit"):
         m.mode_command(port_transit=2)
+    assert mc.assist == "" and mc.cancel is False
+    mc = roundtrip(m.mode_command(assist=m.TRANSIT_PORT))
+    assert (mc.assist, mc.pose_source, mc.port_transit, mc.reset, mc.cancel) == ("transit_port", "", -1, False, False)
+    with pytest.raises(WireError, match="assist 'dance'"):
+        m.mode_command(assist="dance")
 
 
 # -------------------------------------------------------------------------------------------

@@ -9,5 +9,11 @@ int8 PORT_TRANSIT_ON=1
 int8 port_transit
 # True releases a latched e-stop.
 bool reset
-# True ends a go-to-goal and a scan sweep at once (the base stops where it is).
+# True ends a go-to-goal, a scan sweep and an assist at once (the base stops where it is).
 bool cancel
+# Start an assist that the robot flies by itself: "" = none (unchanged), "transit_port" = the
+# paper's port entry (find the port in front with the front LiDAR, align, fold the front leg,
+# approach, straighten at the wall in port-transit mode, pass, open to U). cancel, the e-stop and
+# any motion command from the pilot (a non-zero cmd_vel, cmd_legs, cmd_arm, cmd_scan, cmd_goal)
+# end it.
+string assist

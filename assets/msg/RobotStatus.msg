@@ -9,6 +9,14 @@ bool estop
 bool port_transit
 # Source of the published pose: "ground_truth" or "odometry".
 string pose_source
+# The assist started by ModeCommand assist ("" before any), whether it is running, and its step:
+# while running "find", "align", "fold", "approach", "straighten", "pass" or "open", each maybe
+# followed by ": " and what it is doing; once over "done: in <s> s", "failed: <step>: <reason>"
+# (refused, blocked, lost, timed out), "cancelled: <step>: <reason>" (the pilot took over, or
+# cmd_mode cancel) or "stopped: <step>: <reason>" (the e-stop, an agent fault, the servos' own stop).
+string assist
+bool assist_active
+string assist_step
 # Active faults, one human-readable line each; empty when healthy.
 string[] faults
 

@@ -7,11 +7,13 @@ One tick (100 Hz by default, ``control.rate_hz``):
 1. read every servo; step the robot's physics with what was read, if it has any to step;
 2. update wheel odometry; pick the pose source the operator selected;
 3. apply the commands that arrived since the last tick, at most ``COMMANDS_PER_TICK`` of them
-   (each gets an outcome on ``status``);
+   (each gets an outcome on ``status``); then the running assist's commands, if any
+   (robot_agent.agent.assist: the port-transit assistant, through the supervisor like the pilot's);
 4. supervisor tick (static-only reconfiguration, watchdog, e-stop), then the feedback law and
    actuator-limit scaling (robot_agent.control);
 5. write the servo goals and the arm-lift goal;
-6. publish the state and status when due, and whatever readings the sensors have ready.
+6. publish the state and status when due, and whatever readings the sensors have ready (the
+   front scans also go to a running assist, with nobody connected too).
 
 Commands arrive in Zenoh's threads and wait in bounded mailboxes (robot_agent.agent.inbox); only
 the loop thread touches the state. The exception is the software e-stop: it latches in the
@@ -33,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from robot_agent.agent import commands, telemetry
+from robot_agent.agent.assist import FRONT_SCAN, AssistHook
 from robot_agent.agent.clock import Clock, Periodic, SimClock
 from robot_agent.agent.commands import Outcome, Refused
 from robot_agent.agent.inbox import CommandInbox, EstopLatch, TokenBucket, clip
@@ -108,6 +111,7 @@ class Agent:
         self.pan_tilt_goal = (0.0, 0.0)
         self.tracker: GoalTracker | None = None
         self.sweep: PanSweep | None = None
+        self.assist = AssistHook(desc)
         self.latch = EstopLatch()
         self._seen_generation = 0  # the latch generation the supervisor has acted on
         # Serialises servo goal writes between the loop and an e-stop arriving in Zenoh's thread.
@@ -245,6 +249,7 @@ class Agent:
         self.supervisor.estop()
         self.tracker = None
         self.sweep = None
+        self.assist.end("agent fault", "stopped")
         return Mode.ESTOP
 
     def _control(self, now: float, dt: float) -> Mode:
@@ -266,6 +271,7 @@ class Agent:
             # from a command that old; the operator's next one starts again.
             self._note_fault(event)
             self._cancel_goal(now)
+            self.assist.end(f"servos stopped by themselves ({event})", "stopped")
         if robot.physics is not None and dt > 0:
             contacts = robot.physics.step(dt, self.states)
             if contacts and contacts != self._collision:
@@ -289,6 +295,9 @@ class Agent:
         for topic, item, generation in self.inbox.take(COMMANDS_PER_TICK):
             self._handle(now, topic, item, generation)
             self._sync_estop()
+        milestone = self.assist.milestone()
+        self.assist.tick(now, self.supervisor, self.x, lift, self._collision)
+        self._status_now |= self.assist.milestone() != milestone  # each step shown as it starts
 
         # 4. supervisor and control
         x_d = xdot_d = None
@@ -372,6 +381,7 @@ class Agent:
         self.supervisor.estop()
         self.tracker = None
         self.sweep = None
+        self.assist.end("e-stop", "stopped")
         reason = self.latch.reason
         if reason != "estop" and not reason.startswith("agent fault"):
             self._note_fault(f"e-stop latched: {reason}")
@@ -402,6 +412,10 @@ class Agent:
 
     def _apply(self, now: float, topic: str, msg: Any, generation: int) -> str:
         """The outcome of one command (a refusal may also be raised as :class:`Refused`)."""
+        if self.assist.taken_over(topic, msg):
+            self._cancel_goal(now)  # the assist's motion ends here; the pilot's command is the next
+            text = self._apply(now, topic, msg, generation)
+            return text if text == "accepted" else f"{text} ({self.assist.name} cancelled: the pilot takes over)"
         sup = self.supervisor
         if topic == "cmd_vel":
             vx, vy, wz = m.twist_to_tuple(msg)
@@ -439,7 +453,10 @@ class Agent:
         if msg.cancel:
             had = self.tracker is not None or self.sweep is not None
             self._cancel_goal(now)
-            notes.append("goal cancelled" if had else "nothing to cancel")
+            if self.assist.end("cmd_mode cancel"):
+                notes.append(f"{self.assist.name} cancelled")
+            else:
+                notes.append("goal cancelled" if had else "nothing to cancel")
         if msg.pose_source:
             truth = self.robot.ground_truth
             commands.check_pose_source(msg.pose_source, has_truth=truth is not None)
@@ -456,6 +473,12 @@ class Agent:
             if text != "accepted":
                 return text
             notes.append("e-stop released")
+        if msg.assist:
+            text = self.assist.start(now, msg.assist, estop=self.supervisor.estop_latched, sensors=self.robot.sensors)
+            if text != "accepted":
+                return text
+            self._cancel_goal(now)  # the assist drives now
+            notes.append(f"{msg.assist} started")
         return "accepted" if notes else "refused: cmd_mode changes nothing"
 
     def _start_sweep(self, now: float, msg: Any) -> str:
@@ -508,11 +531,13 @@ class Agent:
         state_due = self._state_due.due(now)
         status_due = (self._status_due.due(now) or self._status_urgent
                       or (self._status_now and self._replies.take(now)))
-        if self.wire is None:  # nobody to send to: the sensors are not even polled (no rays cast)
+        j = self.joints
+        if self.wire is None:  # nobody to send to: only a running assist's sensor is polled
             if status_due:
                 self._status_now = self._status_urgent = False
+            if self.assist.active:
+                self._poll_sensors(now, j, only=FRONT_SCAN)
             return
-        j = self.joints
         if state_due:
             velocities = [self.states[n].velocity if n in self.states else 0.0 for n in JOINT_NAMES]
             if self.robot.arm_lift is not None:
@@ -521,13 +546,22 @@ class Agent:
             for topic, msg in telemetry.state_messages(self.desc, now, self.x, twist, j, self._wheel_angles,
                                                        velocities):
                 self.wire.publish(topic, msg)
-        for sensor in self.robot.sensors:
-            for reading in sensor.poll(now, j):
-                msg = telemetry.reading_message(self.desc, sensor.frame, reading, self.x, j)
-                self.wire.publish(sensor.topic, msg)
+        self._poll_sensors(now, j)
         if status_due:
             self._status_now = self._status_urgent = False
             self.wire.publish("status", self.status_message(now, mode))
+
+    def _poll_sensors(self, now: float, j: frames.JointPositions, only: str | None = None) -> None:
+        """The sensors' readings out on the wire (if any), the front scans to a running assist."""
+        for sensor in self.robot.sensors:
+            if only is not None and sensor.topic != only:
+                continue
+            for reading in sensor.poll(now, j):
+                if sensor.topic == FRONT_SCAN and self.assist.active:
+                    self.assist.scan(now, reading, self.x, j)  # type: ignore[arg-type]
+                if self.wire is not None:
+                    self.wire.publish(sensor.topic, telemetry.reading_message(self.desc, sensor.frame, reading,
+                                                                              self.x, j))
 
     def loop_figures(self) -> tuple[float, float]:
         """Achieved loop rate over the last second (Hz) and p99 lateness of tick starts (ms)."""
@@ -541,9 +575,11 @@ class Agent:
         gsi, margin, width = self._geometry.at(float(self.x[3]), float(self.x[4]))
         hz, jitter = self.loop_figures()
         sup = self.supervisor
+        assist, assist_active, assist_step = self.assist.status()
         return StatusReport(
             now, mode.value, estop=sup.estop_latched, port_transit=sup.port_transit,
-            pose_source=self.pose_source, faults=tuple(faults), battery_v=battery_voltage(self.states),
+            pose_source=self.pose_source, assist=assist, assist_active=assist_active, assist_step=assist_step,
+            faults=tuple(faults), battery_v=battery_voltage(self.states),
             gsi=gsi, support_margin_m=margin, footprint_width_m=width, last_command=self.outcome.command,
             last_outcome=self.outcome.text, outcome_seq=self.outcome_seq, outcome_repeats=self.outcome_repeats,
             servos=servo_reports(self.states), loop_hz=hz, loop_jitter_ms=jitter,

@@ -491,15 +491,21 @@ def scan_command(pan_from_rad: float, pan_to_rad: float, rate_rad_s: float) -> A
 
 
 POSE_SOURCES = ("", "ground_truth", "odometry")
+# ModeCommand assist values: "" starts nothing; "transit_port" the port-transit assistant.
+TRANSIT_PORT = "transit_port"
+ASSISTS = ("", TRANSIT_PORT)
 
 
-def mode_command(pose_source: str = "", port_transit: int = -1, reset: bool = False, cancel: bool = False) -> Any:
+def mode_command(pose_source: str = "", port_transit: int = -1, reset: bool = False, cancel: bool = False,
+                 assist: str = "") -> Any:
     """mirrax_msgs/ModeCommand: pose_source "" (unchanged), "ground_truth" or "odometry";
     port_transit -1 unchanged, 0 off, 1 on; reset releases a latched e-stop; cancel ends a
-    go-to-goal or a scan sweep."""
+    go-to-goal, a scan sweep or an assist; assist "transit_port" starts the port-transit assistant."""
     if pose_source not in POSE_SOURCES:
         raise WireError(f"{MODE_COMMAND}: pose_source {pose_source!r} is not one of {POSE_SOURCES}")
     if port_transit not in (-1, 0, 1):
         raise WireError(f"{MODE_COMMAND}: port_transit {port_transit} is not -1, 0 or 1")
+    if assist not in ASSISTS:
+        raise WireError(f"{MODE_COMMAND}: assist {assist!r} is not one of {ASSISTS}")
     return msg_class(MODE_COMMAND)(pose_source=pose_source, port_transit=int(port_transit), reset=bool(reset),
-                                   cancel=bool(cancel))
+                                   cancel=bool(cancel), assist=assist)

@@ -66,6 +66,9 @@ class StatusReport:
     estop: bool = False
     port_transit: bool = False
     pose_source: str = ""
+    assist: str = ""
+    assist_active: bool = False
+    assist_step: str = ""
     faults: tuple[str, ...] = ()
     battery_v: float = 0.0
     gsi: float = 0.0
