@@ -80,7 +80,8 @@ class _RateMeter:
         self.times.append(t)
 
     def rate(self, now: float, window: float = 2.0) -> float:
-        n = sum(1 for t in self.times if now - t <= window)
+        # A copy: Zenoh's thread appends while the render thread counts (a deque must not change mid-iteration).
+        n = sum(1 for t in tuple(self.times) if now - t <= window)
         return n / window
 
 
