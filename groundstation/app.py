@@ -1,12 +1,23 @@
 """The ground station web app (viser): the shared 3D scene, one control panel per browser, the
-pilot lock, cmd_vel streaming, and the render loop that ties the robot link to the browsers.
+pilot lock, the pilot's heartbeat and input, cmd_vel streaming, and the render loop that ties the
+robot link to the browsers.
 
 The app composes the live station: it owns the map (a :class:`~groundstation.map_worker.MapWorker`
 subscribed to the link's telemetry); in review mode the map is the replay's, rebuilt as t moves.
+Browsers reach it through the :class:`~groundstation.gateway.StationGateway` (token, Origin, the
+input page); viser itself listens on a loopback port that admits only the gateway.
+
+Every drive mode (keys and pad, the hold button, jog, the latched drive, click-to-go goals)
+depends on the pilot's heartbeat, the input page's messages (10 Hz, from the page's worker): when
+they stop for HEARTBEAT_TIMEOUT_S (a frozen browser, a lost network), or the tab is hidden, or the
+page itself stops running, the streamer stops streaming and the watchdog here stops the robot,
+unticks the latched drive and cancels the goal. Nothing restarts by itself: a key still held when
+the heartbeat comes back counts only once it has been released.
 
 Threads: Zenoh's (telemetry into :class:`~groundstation.link.RobotLink`, which hands it to the map
 worker's inbox), the map worker, the cmd_vel streamer (20 Hz while driving), viser's (GUI
-callbacks), and one render thread here that pushes the robot at 25 Hz, the live scans at 10 Hz,
+callbacks), the gateway's (HTTP, websockets, the input pages' messages), the pilot watchdog
+(20 Hz), and one render thread here that pushes the robot at 25 Hz, the live scans at 10 Hz,
 the dirty map chunks at 2 Hz within a byte budget, the gamma layer at 1 Hz, and the status text
 and notifications at 4 Hz.
 """
@@ -14,28 +25,31 @@ and notifications at 4 Hz.
 from __future__ import annotations
 
 import contextlib
-import html
 import io
 import logging
 import math
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Literal
 
-import numpy as np
 import viser
 
+from groundstation.access import check_bind, new_token
 from groundstation.drive import DriveStreamer
-from groundstation.gamepad import Gamepad
-from groundstation.link import Notice, RobotLink, Snapshot
+from groundstation.gateway import StationGateway, admit_only_gateway
+from groundstation.gui_bounds import GuiBounds
+from groundstation.input_hub import InputHub
+from groundstation.link import Notice, RobotLink
 from groundstation.map_worker import MapWorker
-from groundstation.mapping.colour import gamma_colour_scale
-from groundstation.mapping.gamma import SourceEstimate
 from groundstation.mapping.mission_map import MapConfig
 from groundstation.overlays import ray_floor
 from groundstation.panel import ClientPanel
 from groundstation.pilot import PilotLock
+from groundstation.pilot_input import HEARTBEAT_TIMEOUT_S, HELD_FRESH_S, InputBeat, StopPress, input_twist
 from groundstation.presets import DRIVE_LIMITS
-from groundstation.scene import GAMMA_RANGE_CPS, SceneView
+from groundstation.scene import SceneView
+from groundstation.status_text import detail_markdown, status_html
 from robot_agent.description import RobotDescription
 from robot_agent.model.urdf import build_urdf
 
@@ -46,15 +60,23 @@ MAP_PERIOD_S = 0.5
 MAP_BYTES_PER_S = 4_000_000  # cap on map traffic per browser: a redraw of 5 M points takes ~11 s
 NOTICE_REPEAT_S = 3.0  # the same notice again within this is not shown again
 NOTICE_COLOURS = {"refusal": "red", "fault": "orange", "warning": "yellow", "info": "blue"}
+WATCH_PERIOD_S = 0.05  # how often the pilot watchdog looks at the heartbeat
 
 
 class StationApp:
     def __init__(self, desc: RobotDescription, link: RobotLink, *, map_config: MapConfig | None = None,
-                 host: str = "127.0.0.1", port: int = 8080, gamepad: bool = True, review: bool = False) -> None:
+                 host: str = "127.0.0.1", port: int = 8080, gamepad: bool = True, review: bool = False,
+                 token: str | None | Literal["new"] = "new", allow_origins: tuple[str, ...] = ()) -> None:
         """``review``: ``link`` is a :class:`~groundstation.review.MissionReplay` (a recorded
         mission, which builds its own map): a Timeline replaces every control that would command a
         robot. Live, the map worker is subscribed to the link here: make the app before starting
-        the link, so that the map misses nothing."""
+        the link, so that the map misses nothing. ``gamepad``: read gamepads in the browsers.
+        ``token``: the operator token ("new": make one; None: none, loopback only, else
+        :class:`~groundstation.access.AccessError`); ``allow_origins``: origins let in besides
+        the station's own."""
+        self.token = new_token() if token == "new" else token
+        check_bind(host, self.token)
+        self.allow_origins = tuple(allow_origins)
         self.desc = desc
         self.link = link
         self.review = review
@@ -62,13 +84,24 @@ class StationApp:
         if not review:
             self.map_worker = MapWorker(desc, map_config)
             link.on_telemetry(self.map_worker.add_message)
-        gamepad = gamepad and not review
         self.host = host
         self.requested_port = port
         self.urdf_text = build_urdf(desc)
         self.pilot = PilotLock()
+        self.inputs = InputHub(self._on_input, gamepad=gamepad and not review)
+        self.bounds = GuiBounds()
         self.drive = DriveStreamer(link.send_twist, rate_hz=DRIVE_LIMITS.stream_hz,
-                                   hold_timeout_s=DRIVE_LIMITS.hold_timeout_s)
+                                   hold_timeout_s=DRIVE_LIMITS.hold_timeout_s, steer_timeout_s=HEARTBEAT_TIMEOUT_S,
+                                   permit=self.drive_permitted,
+                                   on_denied=lambda: self._actions.submit(self._check_pilot, True))
+        # The input pages' stops publish and wait (send_estop): not in the gateway's event loop.
+        self._actions = ThreadPoolExecutor(max_workers=1, thread_name_prefix="station-input")
+        self._goal_in_flight = False
+        self._lapse_told = False
+        # After a lapse (or a change of pilot) the page's input counts again only once nothing is
+        # held: a key still down when the heartbeat comes back does not restart the robot.
+        self._input_armed = False
+        self._held: dict[int, bool] = {}
         self.panels: dict[int, ClientPanel] = {}
         self._panels_lock = threading.Lock()
         self._stop = threading.Event()
@@ -77,9 +110,8 @@ class StationApp:
         self._drive_refused = threading.Event()
         self._camera_set = False
         self._urdf_checked = False
-        self.gamepad = Gamepad(on_stop=lambda: self.emergency_stop(None)) if gamepad else None
-        self._gamepad_status = self.gamepad.probe() if self.gamepad else "Gamepad: disabled (--no-gamepad)"
-        log.info("%s", self._gamepad_status)
+        self._watch: threading.Thread | None = None
+        self.gateway: StationGateway | None = None
         self.server: viser.ViserServer | None = None
         self.scene_view: SceneView | None = None
 
@@ -87,19 +119,29 @@ class StationApp:
 
     def start(self) -> None:
         # viser prints a banner to stdout; the station's own output is one line, so send it to the log.
+        # viser listens on a loopback port of its own that admits only the gateway; browsers come in
+        # through the gateway on the station's host and port.
         banner = io.StringIO()
         with contextlib.redirect_stdout(banner):
-            self.server = viser.ViserServer(host=self.host, port=self.requested_port, label="MIRRAX ground station",
-                                            verbose=False)
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, label="MIRRAX ground station", verbose=False)
         log.debug("viser: %s", banner.getvalue().strip())
         server = self.server
+        self.gateway = StationGateway(self.host, self.requested_port, token=self.token, viser_port=server.get_port(),
+                                      input_handler=self.inputs.serve, extra_origins=self.allow_origins)
+        admit_only_gateway(server, self.gateway.secret)
+        try:
+            self.gateway.start()
+        except BaseException:
+            with contextlib.redirect_stdout(io.StringIO()):
+                server.stop()
+            raise
+        self.inputs.attach(self.gateway.call_soon)
         server.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="large",
                                    brand_color=(255, 140, 0))
         if self.map_worker is not None:
             self.map_worker.start()
         map_view = self.link.map_view if self.review else self.map_worker
         self.scene_view = SceneView(server, self.desc, self.urdf_text, map_view)
-        self._build_view_controls()
         if self.review:
             self._build_timeline()
         server.on_client_connect(self._on_connect)
@@ -108,62 +150,38 @@ class StationApp:
         self.pilot.on_change(self._on_pilot_change)
         self.link.on_status(self._on_status)
         self.drive.start()
-        if self.gamepad is not None:
-            self.gamepad.start()
         self._thread = threading.Thread(target=self._render_loop, name="station-render", daemon=True)
         self._thread.start()
+        if not self.review:
+            self._watch = threading.Thread(target=self._watch_pilot, name="station-pilot-watch", daemon=True)
+            self._watch.start()
+
+    @property
+    def port(self) -> int:
+        return self.gateway.port if self.gateway is not None else self.requested_port
 
     @property
     def url(self) -> str:
-        port = self.server.get_port() if self.server is not None else self.requested_port
-        return f"http://{self.host}:{port}"
+        """The URL to open (with the token): printed once."""
+        if self.gateway is None or self.gateway.policy is None:
+            return f"http://{self.host}:{self.requested_port}/"
+        return self.gateway.policy.url(self.host)
 
     def close(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=3)
+        for thread in (self._thread, self._watch):
+            if thread is not None:
+                thread.join(timeout=3)
         self.drive.stop()
         self.drive.close()
-        if self.gamepad is not None:
-            self.gamepad.close()
+        self._actions.shutdown(wait=False, cancel_futures=True)
         if self.map_worker is not None:
             self.map_worker.close()
+        if self.gateway is not None:
+            self.gateway.close()
         if self.server is not None:
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints "Server stopped"
                 self.server.stop()
-
-    def gamepad_status(self) -> str:
-        return self._gamepad_status
-
-    # -- shared view controls (server-scoped: every browser shares the one scene) ---------------
-
-    def _build_view_controls(self) -> None:
-        gui = self.server.gui
-        sv = self.scene_view
-        with gui.add_folder("View (shared)", order=100, expand_by_default=False):
-            colour = gui.add_button_group("Colour map by", ["Height", "Gamma"])
-            show_map = gui.add_checkbox("Map", True)
-            show_scans = gui.add_checkbox("Live scans", True)
-            show_trail = gui.add_checkbox("Trail", True)
-            show_gamma = gui.add_checkbox("Gamma layer", True)
-            show_overlays = gui.add_checkbox("Footprint / support", True)
-            size = gui.add_slider("Point size (m)", 0.005, 0.06, 0.005, sv.view.point_size)
-            centre = gui.add_button("Centre view on robot", icon=viser.Icon.FOCUS_CENTERED)
-            clear = gui.add_button("Clear trail", color="gray")
-            stops = gamma_colour_scale(*GAMMA_RANGE_CPS)
-            legend = " ".join(f'<span style="background:{s.hex};padding:1px 6px;border-radius:3px;color:'
-                              f'{"#000" if i > len(stops) // 2 else "#fff"}">{s.label}</span>'
-                              for i, s in enumerate(stops))
-            gui.add_html(f'<div style="font-size:0.8em;padding:2px 0">gamma rate (counts/s, log):<br>{legend}</div>')
-        colour.on_click(lambda e: sv.set_colour_by(colour.value.lower()))
-        show_map.on_update(lambda e: sv.set_map_visible(show_map.value))
-        show_scans.on_update(lambda e: sv.set_scans_visible(show_scans.value))
-        show_trail.on_update(lambda e: sv.set_trail_visible(show_trail.value))
-        show_gamma.on_update(lambda e: sv.set_gamma_visible(show_gamma.value))
-        show_overlays.on_update(lambda e: sv.set_overlays_visible(show_overlays.value))
-        size.on_update(lambda e: sv.set_point_size(float(size.value)))
-        clear.on_click(lambda e: sv.clear_trail())
-        centre.on_click(lambda e: e.client is not None and self._aim_camera(e.client, self.link.snapshot().pose))
 
     # -- review mode: the timeline (server-scoped: one replay, every browser sees the same t) ----
 
@@ -180,9 +198,11 @@ class StationApp:
         with gui.add_folder("Timeline", order=2):
             self.tl_text = gui.add_html("", order=0)
             self.tl_play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, color="green")
-            self.tl_speed = gui.add_dropdown("Speed", speeds, initial_value="1x")
-            self.tl_slider = gui.add_slider("Time (s)", 0.0, max(math.ceil(rp.duration / 0.05) * 0.05, 0.05), 0.05, 0.0)
-            self.tl_goto = gui.add_number("Go to time (s)", 0.0, min=0.0, max=round(rp.duration, 2) + 0.01, step=0.01)
+            self.tl_speed = self.bounds.choice(gui.add_dropdown("Speed", speeds, initial_value="1x"), tuple(speeds))
+            self.tl_slider = self.bounds.number(gui.add_slider(
+                "Time (s)", 0.0, max(math.ceil(rp.duration / 0.05) * 0.05, 0.05), 0.05, 0.0))
+            self.tl_goto = self.bounds.number(gui.add_number(
+                "Go to time (s)", 0.0, min=0.0, max=round(rp.duration, 2) + 0.01, step=0.01))
 
         def on_play(event) -> None:
             if rp.playing:
@@ -193,14 +213,19 @@ class StationApp:
 
         def on_slider(event) -> None:
             if event.client_id is not None:  # the server moving the slider along is not a seek
-                rp.request_seek(float(self.tl_slider.value))
+                rp.request_seek(self.bounds.value(self.tl_slider))
 
         def on_goto(event) -> None:
             if event.client_id is not None:
-                rp.request_seek(float(self.tl_goto.value))
+                rp.request_seek(self.bounds.value(self.tl_goto))
+
+        def on_speed(event) -> None:
+            chosen = self.bounds.chosen(self.tl_speed)
+            if chosen is not None:
+                rp.set_speed(float(chosen.rstrip("x")))
 
         self.tl_play.on_click(on_play)
-        self.tl_speed.on_update(lambda e: rp.set_speed(float(self.tl_speed.value.rstrip("x"))))
+        self.tl_speed.on_update(on_speed)
         self.tl_slider.on_update(on_slider)
         self.tl_goto.on_update(on_goto)
         self._refresh_timeline(force=True)
@@ -239,6 +264,7 @@ class StationApp:
         panel = ClientPanel(self, client)
         with self._panels_lock:
             self.panels[client.client_id] = panel
+        self.inputs.set_role(client.client_id, "pilot" if self.pilot.is_pilot(client.client_id) else "observer")
         pose = self.link.snapshot().pose
         if pose is not None:
             self._aim_camera(client, pose)
@@ -248,6 +274,8 @@ class StationApp:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._panels_lock:
             self.panels.pop(client.client_id, None)
+        self.inputs.unbind(client.client_id)
+        self._held.pop(client.client_id, None)
         if self.pilot.release(client.client_id):
             log.warning("the pilot's browser (client %d) closed: robot stopped", client.client_id)
 
@@ -258,6 +286,12 @@ class StationApp:
     def _on_pilot_change(self, old: int | None, new: int | None) -> None:
         if old is not None:
             self.drive.stop()  # losing a pilot stops the robot at once (zero twist, no more stream)
+            if self._goal_in_flight:
+                self.cancel_goal()  # nobody is watching it any more
+            self.inputs.set_role(old, "observer")
+        self._input_armed = new is not None and not self._held.get(new, False)
+        if new is not None:
+            self.inputs.set_role(new, "pilot")
         log.info("pilot: %s -> %s", old, new)
         for panel in self._panels():
             panel.refresh_pilot()
@@ -265,13 +299,76 @@ class StationApp:
     def release(self, client_id: int) -> None:
         self.pilot.release(client_id)
 
+    # -- the pilot's heartbeat and input ----------------------------------------------------------
+
+    def drive_permitted(self) -> bool:
+        """A drive mode may run: there is a pilot and its browser's heartbeat is fresh."""
+        pilot = self.pilot.pilot
+        return pilot is not None and self.inputs.fresh(pilot)
+
+    def _on_input(self, client_id: int, msg: InputBeat | StopPress) -> None:
+        """An input page's message (the gateway's thread: nothing here may block)."""
+        if isinstance(msg, StopPress):
+            self._actions.submit(self.emergency_stop, client_id)  # any browser may stop, as the STOP button
+            return
+        if self.review:
+            return
+        panel = self.panels.get(client_id)
+        scale = self.bounds.value(panel.scale) if panel is not None and hasattr(panel, "scale") else 0.0
+        twist = input_twist(msg, scale=scale, gamepad=self.inputs.gamepad) if msg.visible else None
+        self._held[client_id] = twist is not None
+        if not self.pilot.is_pilot(client_id):
+            return  # an observer's keys and pad do nothing
+        if twist is None and msg.visible and msg.main_age_ms < HELD_FRESH_S * 1e3:
+            self._input_armed = True  # released, as the page itself says (not a stale page's "nothing")
+        elif twist is not None and not self._input_armed:
+            twist = None  # held since before the lapse or the change of pilot: release first
+        self.drive.steer(twist)
+
+    def _watch_pilot(self) -> None:
+        """Stop everything the pilot set going once its heartbeat lapses (the streamer has already
+        stopped streaming; this unticks the latched drive, cancels the goal and says why)."""
+        while not self._stop.wait(WATCH_PERIOD_S):
+            try:
+                self._check_pilot()
+            except Exception:  # noqa: BLE001 - the watchdog must keep running
+                log.exception("pilot watchdog failed")
+
+    def _check_pilot(self, denied: bool = False) -> None:
+        """``denied``: the streamer has just refused to stream for want of a heartbeat."""
+        if self._goal_in_flight and self.scene_view is not None and self.scene_view.goal_node is None:
+            self._goal_in_flight = False  # reached (the marker is cleared on arrival)
+        pilot = self.pilot.pilot
+        if pilot is None or (self.inputs.fresh(pilot) and not denied):
+            self._lapse_told = False
+            return
+        self._input_armed = False  # whatever the page held before the lapse does not count after it
+        panel = self.panels.get(pilot)
+        latched = panel is not None and not panel.review and bool(panel.drive_enabled.value)
+        if self.drive.active is None and not latched and not self._goal_in_flight and not denied:
+            return
+        reason = self.inputs.why_stale(pilot) if not self.inputs.fresh(pilot) else "the heartbeat lapsed"
+        log.warning("pilot (client %d): %s: robot stopped", pilot, reason)
+        self.drive.stop()
+        if self._goal_in_flight:
+            self.cancel_goal()
+        if latched:
+            panel.drive_enabled.value = False
+        if panel is not None and not self._lapse_told:
+            self._lapse_told = True
+            panel.notify("Robot stopped", f"{reason}: every drive mode needs this browser's heartbeat. "
+                         "Nothing restarts by itself.", "red")
+
     # -- commands that involve several parts ----------------------------------------------------
 
     def emergency_stop(self, client_id: int | None) -> None:
         self.drive.stop()
         self.link.send_estop(True)
+        self._goal_in_flight = False
         log.warning("software stop pressed (client %s)", client_id)
         for panel in self._panels():
+            if panel.review:
+                continue
             if panel.drive_enabled.value:
                 panel.drive_enabled.value = False
             panel.snap_back()
@@ -286,11 +383,18 @@ class StationApp:
                 panel.client.add_notification("No floor point", "Click on the floor (z = 0) to set a goal.",
                                               color="yellow", auto_close_seconds=4.0)
             return
+        if not self.drive_permitted():
+            if panel is not None:
+                panel.notify("No goal sent", f"{self.inputs.why_stale(client_id)}: a goal needs this browser's "
+                             "heartbeat.", "yellow")
+            return
         self.drive.stop()
+        self._goal_in_flight = True
         self.link.send_goal(float(p[0]), float(p[1]), snap.pose[2])
         self.scene_view.show_goal(float(p[0]), float(p[1]))
 
     def cancel_goal(self) -> None:
+        self._goal_in_flight = False
         self.link.send_mode(cancel=True)
         self.scene_view.clear_goal()
 
@@ -307,13 +411,8 @@ class StationApp:
     # -- the render loop ------------------------------------------------------------------------
 
     def _aim_camera(self, client: viser.ClientHandle, pose) -> None:
-        if pose is None:
-            return
-        x, y, th = pose
-        # position first: viser moves look_at along with a new position
-        client.camera.position = (x - 2.2 * math.cos(th) + 1.2 * math.sin(th),
-                                  y - 2.2 * math.sin(th) - 1.2 * math.cos(th), 1.8)
-        client.camera.look_at = (x + 0.3 * math.cos(th), y + 0.3 * math.sin(th), 0.15)
+        # as the browser's view mode frames the robot (groundstation.views), so that chase is not undone
+        self.scene_view.views.centre(client, pose, self.scene_view.rear_extent_m)
 
     def _render_loop(self) -> None:
         period = 1.0 / RENDER_HZ
@@ -337,23 +436,16 @@ class StationApp:
         snap = self.link.snapshot()
         if snap.pose is not None and not self._camera_set:
             self._camera_set = True
-            x, y, _ = snap.pose
-            self.server.initial_camera.position = (x - 2.2, y - 1.6, 1.8)
-            self.server.initial_camera.look_at = (x + 0.3, y, 0.2)
+            # Not server.initial_camera: it reaches a new browser on the shared stream, which may come
+            # after the browser's own view (chase) was set on its own stream, and would undo it.
             for panel in self._panels():
                 self._aim_camera(panel.client, snap.pose)
         if self._drive_refused.is_set():
             self._drive_refused.clear()
             self.drive.stop()
             for panel in self._panels():
-                if panel.drive_enabled.value:
+                if not panel.review and panel.drive_enabled.value:
                     panel.drive_enabled.value = False
-        if self.gamepad is not None and self.pilot.pilot is not None:
-            demand = self.gamepad.demand()
-            if demand is not None:
-                d = DRIVE_LIMITS
-                self.drive.hold((demand[0] * d.max_linear * 0.5, demand[1] * d.max_linear * 0.5,
-                                 math.radians(demand[2] * d.max_yaw_rate_deg * 0.5)))
         sv.update_robot(snap.pose, snap.joints)
         sv.update_goal(snap.pose)
         if now >= due["scans"]:
@@ -372,7 +464,9 @@ class StationApp:
             due["panels"] = now + 0.25
             if self.review:
                 self._refresh_timeline()
-            status_md, detail_md = self._status_text(snap)
+            status_md = status_html(snap, sv.drawn_joints, pilot=self.pilot.pilot,
+                                    replay=self.link if self.review else None)
+            detail_md = detail_markdown(snap, sv.map, sv.chunks)
             for panel in self._panels():
                 panel.update_status(status_md, detail_md, snap)
 
@@ -398,84 +492,3 @@ class StationApp:
     def _broadcast(self, notice: Notice) -> None:
         for panel in self._panels():
             panel.notify(notice.title, notice.body, NOTICE_COLOURS.get(notice.level, "gray"))
-
-    # -- status text ----------------------------------------------------------------------------
-
-    def _status_text(self, snap: Snapshot) -> tuple[str, str]:
-        st = snap.status
-        drawn = self.scene_view.drawn_joints
-        legs = f"φ1 {math.degrees(drawn.get('leg_1', 0.0)):.1f}°, φ2 {math.degrees(drawn.get('leg_2', 0.0)):.1f}°"
-        dot = '<span style="color:{c};font-size:1.1em">&#9679;</span>'
-        if self.review:
-            rp = self.link
-            state = f"playing {rp.speed:g}x" if rp.playing else "paused"
-            link_txt = (f"{dot.format(c='#4dabf7')} <b>REVIEW</b> · {html.escape(rp.path.name)} · "
-                        f"t {rp.t:.1f} / {rp.duration:.1f} s · {state}")
-        elif snap.connected:
-            lat = f"{snap.latency_ms:.0f} ms" if snap.latency_ms is not None else "–"
-            link_txt = f"{dot.format(c='#2fb344')} <b>connected</b> · latency {lat}"
-        elif math.isfinite(snap.age_s):
-            link_txt = f"{dot.format(c='#e03131')} <b>NO LINK</b> · last message {snap.age_s:.1f} s ago"
-        else:
-            link_txt = f"{dot.format(c='#e03131')} <b>NO LINK</b> · waiting for the robot"
-        if st is None:
-            line2 = "mode – · battery –"
-        else:
-            stop = ('<span style="background:#e03131;color:#fff;padding:0 6px;border-radius:3px;font-weight:700">'
-                    "SOFTWARE STOP LATCHED</span> · ") if st.estop else ""
-            line2 = f"{stop}mode <b>{st.mode}</b> · battery {st.battery_v:.1f} V · loop {st.loop_hz:.0f} Hz"
-        pilot = self.pilot.pilot
-        line3 = f"drawn legs {legs} · " + ("recorded mission: no robot to command" if self.review else
-                                           f"pilot {'client ' + str(pilot) if pilot is not None else 'none'}")
-        last = ""
-        if st is not None and st.last_command:
-            colour = "#ff8787" if st.last_outcome.startswith("refused") else "#8ce99a"
-            last = (f'<br>last: <code>{st.last_command}</code> '
-                    f'<span style="color:{colour}">{html.escape(st.last_outcome)}</span>')
-        status_md = (f'<div style="font-size:0.85em;line-height:1.5;padding:0 2px">'
-                     f'{link_txt}<br>{line2}<br>{line3}{last}</div>')
-
-        map_view = self.scene_view.map
-        ms = map_view.stats
-        cu = self.scene_view.chunks
-        rates = snap.rates_hz
-        rows = []
-        if st is not None:
-            rows += [
-                ("mode", f"{st.mode}{' (software stop latched)' if st.estop else ''}"),
-                ("pose source", st.pose_source or "–"),
-                ("port transit", "on" if st.port_transit else "off"),
-                ("GSI · margin · width", f"{st.gsi:.3f} · {st.support_margin_m * 1000:.0f} mm · "
-                                         f"{st.footprint_width_m * 1000:.0f} mm"),
-                ("loop", f"{st.loop_hz:.1f} Hz, p99 late {st.loop_jitter_ms:.1f} ms"),
-                ("faults", "; ".join(st.faults) if st.faults else "none"),
-            ]
-        rows += [
-            ("clock", f"odom stamp age {snap.stamp_age_ms or 0:.0f} ms" + (
-                f" · robot clock offset ≈ {snap.clock_offset_ms:.0f} ms (removed from latency)"
-                if snap.clock_offset_ms else "")),
-            ("link", f"age {snap.age_s:.2f} s · odom {rates.get('odom', 0):.0f} Hz · "
-                     f"top LiDAR {rates.get('scan_top', 0):.0f} Hz · gamma {rates.get('gamma', 0):.0f} Hz"),
-            ("map", f"{ms.voxels:,} voxels ({map_view.config.voxel_size * 100:.0f} cm) · "
-                    f"{len(cu.nodes)} chunks drawn · {len(cu.pending)} pending · {ms.memory_bytes / 1e6:.0f} MB"),
-            ("scans", f"{ms.scans_placed:,} placed · queue {ms.queue_len} · dropped {ms.scans_dropped} · "
-                      f"no pose {ms.scans_unplaced} · {ms.worker_ms:.1f} ms each"),
-            ("gamma", f"{ms.gamma_readings:,} readings" + self._estimate_text(map_view.estimate)),
-        ]
-        detail = "| | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
-        if st is not None and st.servos:
-            detail += "\n\n| servo | id | pos ° | °C | A | fault |\n|---|---|---|---|---|---|\n" + "\n".join(
-                f"| {s.name} | {s.id} | {math.degrees(s.position):.1f} | {s.temperature_c:.0f} | {s.current_a:.2f} | "
-                f"{('⚠ ' + s.fault) if s.fault else ('ok' if s.torque_on else 'torque off')} |"
-                for s in st.servos
-            )
-        return status_md, detail
-
-    @staticmethod
-    def _estimate_text(est: SourceEstimate | None) -> str:
-        if est is None:
-            return " · no source estimate yet"
-        p = est.position
-        std = np.asarray(est.std_xyz)
-        return (f" · source at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m ± {2 * float(std.max()):.2f} m (2σ), "
-                f"{est.activity_bq / 1e6:.2f} MBq, from {est.n_readings} readings")

@@ -261,8 +261,8 @@ class RobotLink:
         self._publish("estop", m.bool_msg(latched), wait=True)
 
     def send_mode(self, *, port_transit: int = -1, reset: bool = False, pose_source: str = "",
-                  cancel: bool = False) -> None:
-        self._publish("cmd_mode", m.mode_command(pose_source, port_transit, reset, cancel), wait=True)
+                  cancel: bool = False, assist: str = "") -> None:
+        self._publish("cmd_mode", m.mode_command(pose_source, port_transit, reset, cancel, assist=assist), wait=True)
 
     def send_scan(self, pan_from: float, pan_to: float, rate: float) -> None:
         self._publish("cmd_scan", m.scan_command(pan_from, pan_to, rate), wait=True)

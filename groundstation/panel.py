@@ -17,10 +17,13 @@ from typing import TYPE_CHECKING
 import viser
 from viser.extras import ViserUrdf
 
+from groundstation.input_hub import input_frame_html
 from groundstation.overlays import outline_segments, yaw_wxyz
 from groundstation.presets import DRIVE_LIMITS, LEG_PRESETS, PRESETS_BY_LABEL, needs_port_transit
 from groundstation.scene import joint_cfg, load_urdf
+from groundstation.views import ViewPanel
 from robot_agent.model.report import ConfigurationError, model_report
+from robot_agent.wire import messages as m
 
 if TYPE_CHECKING:
     from groundstation.app import StationApp
@@ -30,6 +33,9 @@ log = logging.getLogger("mirrax.station.panel")
 GHOST_RGBA = (0.35, 0.75, 1.0, 0.35)
 JOG_OPTIONS = ("+X", "−X", "+Y", "−Y", "⟲ yaw", "⟳ yaw")
 GHOST_SHOWN_ABOVE = math.radians(1.0)
+# The port-transit button's two labels: it starts the robot's assistant, or ends the one running.
+TRANSIT_START = "Transit port"
+TRANSIT_STOP = "End port transit"
 
 
 def _deg(r: float) -> float:
@@ -46,6 +52,7 @@ class ClientPanel:
         self._last_status_md = ""
         self._last_detail_md = ""
         self._ghost: ViserUrdf | None = None
+        self._setting_preset = False  # while a preset assigns both leg sliders
         self._ghost_frame = None
         self._ghost_visible = False
         self._ghost_pose: tuple | None = None
@@ -80,6 +87,9 @@ class ClientPanel:
         self.reset_button.on_click(self._on_reset)
         self.control_button = gui.add_button("Take control", color="blue", icon=viser.Icon.STEERING_WHEEL, order=3)
         self.control_button.on_click(self._on_control)
+        # The input page (keys, gamepad, the heartbeat every drive mode needs), outside the tabs so
+        # that it stays loaded whichever tab is open.
+        self.input_frame = gui.add_html(input_frame_html(self.app.inputs.bind(self.id)), order=3.5)
         self.status_md = gui.add_html("", order=4)
 
         tabs = gui.add_tab_group(order=5)
@@ -100,19 +110,26 @@ class ClientPanel:
                 "Click floor to go", False,
                 hint="Click a floor point in the 3D view: the robot drives there, legs fixed"))
             self.cancel_goal = self._pilot_only(gui.add_button("Cancel goal", color="gray"))
-            self.gamepad_md = gui.add_markdown(self.app.gamepad_status())
+            self.transit = self._pilot_only(gui.add_button(
+                TRANSIT_START, color="violet", icon=viser.Icon.DOOR_ENTER,
+                hint="Face the port roughly, arm lowered: the robot finds the port with its front LiDAR, "
+                     "lines up, folds to the straight line, drives through and opens to U inside. "
+                     "Any drive, leg or arm command, or STOP, ends it at once"))
         for h in (self.drive_enabled, self.vx, self.vy, self.wz, self.scale):
             h.on_update(self._on_drive_changed)
         self.hold.on_hold(self._on_hold, callback_hz=DRIVE_LIMITS.stream_hz)
         self.jog.on_click(self._on_jog)
         self.cancel_goal.on_click(self._on_cancel_goal)
+        self.transit.on_click(self._on_transit)
 
         with tabs.add_tab("Legs", viser.Icon.ADJUSTMENTS):
             l1, l2 = lim.legs
-            self.leg1 = self._pilot_only(gui.add_slider("Leg 1 φ1 (deg)", round(_deg(l1.lo), 1),
-                                                        round(_deg(l1.hi), 1), 1.0, 0.0))
-            self.leg2 = self._pilot_only(gui.add_slider("Leg 2 φ2 (deg)", round(_deg(l2.lo), 1),
-                                                        round(_deg(l2.hi), 1), 1.0, 0.0))
+            # Whole-degree ends inside the joint limits: the slider's 1-degree grid then holds every
+            # preset exactly (from -5.7 deg, a browser's slider snaps 90 to 89.3 or 90.3).
+            self.leg1 = self._pilot_only(gui.add_slider("Leg 1 φ1 (deg)", math.ceil(_deg(l1.lo)),
+                                                        math.floor(_deg(l1.hi)), 1.0, 0.0))
+            self.leg2 = self._pilot_only(gui.add_slider("Leg 2 φ2 (deg)", math.ceil(_deg(l2.lo)),
+                                                        math.floor(_deg(l2.hi)), 1.0, 0.0))
             self.preset = self._pilot_only(gui.add_button_group("Preset", [p.label for p in LEG_PRESETS]))
             self.preview_md = gui.add_markdown("")
             self.port_transit = self._pilot_only(gui.add_checkbox(
@@ -144,6 +161,15 @@ class ClientPanel:
 
         with tabs.add_tab("Status", viser.Icon.HEART_RATE_MONITOR):
             self.detail_md = gui.add_markdown("")
+        self.view_panel = ViewPanel(self.client, self.app.scene_view, lambda: self.app.link.snapshot().pose,
+                                    self.app.bounds)  # this browser's own camera, map colouring and layers
+        # Commands read these through the station's own ranges (viser does not clamp what a browser sends).
+        bounds = self.app.bounds
+        for h in (self.vx, self.vy, self.wz, self.scale, self.leg1, self.leg2, self.lift, self.pan, self.tilt,
+                  self.sweep_from, self.sweep_to, self.sweep_rate):
+            bounds.number(h)
+        bounds.choice(self.jog, JOG_OPTIONS)
+        bounds.choice(self.preset, tuple(p.label for p in LEG_PRESETS))
         self._update_preview()
 
     def _build_review(self) -> None:
@@ -154,6 +180,8 @@ class ClientPanel:
         tabs = gui.add_tab_group(order=5)
         with tabs.add_tab("Status", viser.Icon.HEART_RATE_MONITOR):
             self.detail_md = gui.add_markdown("")
+        self.view_panel = ViewPanel(self.client, self.app.scene_view, lambda: self.app.link.snapshot().pose,
+                                    self.app.bounds)
 
     # -- pilot lock -------------------------------------------------------------------------------
 
@@ -175,7 +203,8 @@ class ClientPanel:
             self.control_button.label = "Release control"
             self.control_button.color = "gray"
             self.control_button.disabled = False
-            self.banner.content = "**PILOT** — this browser commands the robot. Closing it stops the robot."
+            self.banner.content = ("**PILOT** — this browser commands the robot. Closing it, or its freezing or "
+                                   "losing the network, stops the robot within a second.")
         else:
             self.control_button.label = "Take control"
             self.control_button.color = "blue"
@@ -219,8 +248,9 @@ class ClientPanel:
     # -- drive ----------------------------------------------------------------------------------
 
     def drive_twist(self) -> tuple[float, float, float]:
-        s = float(self.scale.value)
-        return (float(self.vx.value) * s, float(self.vy.value) * s, math.radians(float(self.wz.value)) * s)
+        num = self.app.bounds.value
+        s = num(self.scale)
+        return (num(self.vx) * s, num(self.vy) * s, math.radians(num(self.wz)) * s)
 
     def _on_drive_changed(self, event) -> None:
         if event.client_id is None:
@@ -249,13 +279,26 @@ class ClientPanel:
         d = DRIVE_LIMITS
         v = d.jog_linear_m / d.jog_duration_s
         w = math.radians(d.jog_yaw_deg) / d.jog_duration_s
+        chosen = self.app.bounds.chosen(self.jog)
+        if chosen is None:
+            return  # not one of the jog buttons (a tampered browser)
         twist = {"+X": (v, 0, 0), "−X": (-v, 0, 0), "+Y": (0, v, 0), "−Y": (0, -v, 0),
-                 "⟲ yaw": (0, 0, w), "⟳ yaw": (0, 0, -w)}[self.jog.value]
+                 "⟲ yaw": (0, 0, w), "⟳ yaw": (0, 0, -w)}[chosen]
         self.app.drive.jog(tuple(float(c) for c in twist), d.jog_duration_s)
 
     def _on_cancel_goal(self, event) -> None:
         if self._guard(event):
             self.app.cancel_goal()
+
+    def _on_transit(self, event) -> None:
+        """Start the robot's port-transit assistant, or end the one running (the label says which)."""
+        if not self._guard(event):
+            return
+        st = self.app.link.snapshot().status
+        if st is not None and st.assist_active:
+            self.app.link.send_mode(cancel=True)
+        else:
+            self.app.link.send_mode(assist=m.TRANSIT_PORT)
 
     def on_scene_click(self, origin, direction) -> None:
         if self.review:
@@ -267,18 +310,26 @@ class ClientPanel:
     # -- legs -----------------------------------------------------------------------------------
 
     def leg_target(self) -> tuple[float, float]:
-        return (math.radians(float(self.leg1.value)), math.radians(float(self.leg2.value)))
+        num = self.app.bounds.value
+        return (math.radians(num(self.leg1)), math.radians(num(self.leg2)))
 
     def _on_preset(self, event) -> None:
         if not self._guard(event):
             return
         p = PRESETS_BY_LABEL[self.preset.value]
-        self.leg1.value = p.phi1_deg
-        self.leg2.value = p.phi2_deg
+        # Both sliders, then one preview: a preview (and ghost) of the half-set pair (the new leg 1
+        # with the old leg 2) must never be drawn, sent or left on screen.
+        self._setting_preset = True
+        try:
+            self.leg1.value = p.phi1_deg
+            self.leg2.value = p.phi2_deg
+        finally:
+            self._setting_preset = False
         self._update_preview()
 
     def _on_leg_target(self, event) -> None:
-        self._update_preview()
+        if not self._setting_preset:
+            self._update_preview()
 
     def _update_preview(self) -> None:
         phi1, phi2 = self.leg_target()
@@ -334,13 +385,15 @@ class ClientPanel:
 
     def _on_apply_arm(self, event) -> None:
         if self._guard(event):
-            self.app.link.send_arm(arm_lift=math.radians(self.lift.value), pan=math.radians(self.pan.value),
-                                   tilt=math.radians(self.tilt.value))
+            num = self.app.bounds.value
+            self.app.link.send_arm(arm_lift=math.radians(num(self.lift)), pan=math.radians(num(self.pan)),
+                                   tilt=math.radians(num(self.tilt)))
 
     def _on_scan(self, event) -> None:
         if self._guard(event):
-            self.app.link.send_scan(math.radians(self.sweep_from.value), math.radians(self.sweep_to.value),
-                                    math.radians(self.sweep_rate.value))
+            num = self.app.bounds.value
+            self.app.link.send_scan(math.radians(num(self.sweep_from)), math.radians(num(self.sweep_to)),
+                                    math.radians(num(self.sweep_rate)))
 
     # -- ghost preview --------------------------------------------------------------------------
 
@@ -390,6 +443,9 @@ class ClientPanel:
         st = snap.status
         if st is not None and self.port_transit.value != st.port_transit:
             self.port_transit.value = st.port_transit
+        label = TRANSIT_STOP if st is not None and st.assist_active else TRANSIT_START
+        if self.transit.label != label:
+            self.transit.label = label
         self.update_ghost(snap.pose, self.app.scene_view.drawn_joints)
 
     def notify(self, title: str, body: str, color: str) -> None:

@@ -1,15 +1,28 @@
-"""The shared 3D scene: the robot, its trail and live scans, the map in chunks, the gamma layer,
-the source estimate and the overlays. Every browser sees the same scene (server-scoped nodes);
-only the ghost preview of a leg target is per browser (see :mod:`groundstation.panel`).
+"""The 3D scene: the robot, its trail and live scans, the map, the gamma layer, the source
+estimate and the overlays.
+
+What every browser shares and what is its own:
+
+- Shared (server-scoped nodes, sent once for all): the robot, trail, live scans, gamma layer,
+  source estimate, overlays and goal marker; "Clear trail" clears the one trail.
+- Per browser (:class:`ClientScene`, on ``client.scene``): its copy of the map
+  (:mod:`groundstation.map_upload`: its own colouring, point size and byte budget), a visibility
+  switch per layer, and its camera (:mod:`groundstation.views`: chase, top-down or free). The ghost
+  preview of a leg target is per browser too (:mod:`groundstation.panel`).
+
+A layer switch is a frame at the layer's root name in the browser's own scene: viser shows a
+client's real node in place of the shared scope's virtual anchor of the same name (its display
+rule: real client > real broadcast > virtual client > virtual broadcast), and the shared nodes
+below that name hang from it in that browser, so hiding it hides them there only.
 
 Scene tree (odom frame, z up, floor at z = 0):
 
 - ``/robot``: base_link pose from odom; the URDF below it (ViserUrdf), joints from joint_states;
   ``/robot/overlay/*``: footprint outline, support polygon and CoM, on the floor under the robot
 - ``/trail/block_<n>``: where the robot has been, line segments in blocks (only the last re-sent)
-- ``/scans/<topic>``: the latest scan of each LiDAR
-- ``/map/chunk_<i>_<j>_<k>``: one point cloud per map chunk, sent only when the chunk changed,
-  positioned at the chunk's corner (so float16 positions keep sub-millimetre precision)
+- ``/scans/<topic>``: the latest scan of each LiDAR, float16 about the scan's centre (within 2 mm
+  up to 16 m across; drawn 25 mm wide)
+- ``/map/chunk_<i>_<j>_<k>/p<n>`` (per browser): the chunk's voxels in a few point clouds
 - ``/gamma/readings_<n>``: each reading as a short segment along the boresight, log colour scale
 - ``/gamma/source``: the estimate, with its 2-sigma ellipsoid and a label
 """
@@ -19,23 +32,24 @@ from __future__ import annotations
 import io
 import logging
 import math
-from collections import OrderedDict
-from dataclasses import dataclass
+import threading
+import time
 
 import numpy as np
 import viser
 import yourdfpy
 from viser.extras import ViserUrdf
 
+from groundstation.map_upload import MAP_ROOT, MapStyle, MapUploader, UploadProgress
 from groundstation.map_worker import SharedMap
 from groundstation.mapping.colour import GAMMA_SCALE_CPS as GAMMA_RANGE_CPS
-from groundstation.mapping.colour import height_colours, log_colours
+from groundstation.mapping.colour import log_colours
 from groundstation.overlays import outline_segments, support_segments, yaw_wxyz
+from groundstation.views import ViewController
 from robot_agent.description import RobotDescription
 
 log = logging.getLogger("mirrax.station.scene")
 
-NO_VALUE_RGB = (110, 110, 118)  # map voxels that no gamma reading looked at
 SCAN_RGB = {"scan_front": (255, 196, 0), "scan_top": (0, 230, 120)}
 TRAIL_RGB = (80, 170, 255)
 OUTLINE_RGB = (255, 140, 0)
@@ -44,6 +58,8 @@ COM_RGB = (255, 230, 40)
 TRAIL_BLOCK = 256
 GAMMA_BLOCK = 256
 GAMMA_SEGMENT_M = 0.25
+POINT_SIZE_RANGE_M = (0.005, 0.06)
+LAYER_ROOTS = {"map": MAP_ROOT, "scans": "/scans", "trail": "/trail", "gamma": "/gamma", "overlays": "/robot/overlay"}
 
 
 def load_urdf(urdf_text: str) -> yourdfpy.URDF:
@@ -55,108 +71,33 @@ def joint_cfg(robot: ViserUrdf, joints: dict[str, float]) -> np.ndarray:
     return np.array([joints.get(n, 0.0) for n in robot.get_actuated_joint_names()], dtype=np.float64)
 
 
-def chunk_node_name(key) -> str:
-    return "/map/chunk_" + "_".join(f"m{-int(v)}" if int(v) < 0 else str(int(v)) for v in key)
+class ClientScene:
+    """What one browser sees beyond the shared nodes: its copy of the map and its layer switches."""
 
+    def __init__(self, client: viser.ClientHandle, map_view: SharedMap, now: float) -> None:
+        self.client = client
+        self.style = MapStyle(point_size=map_view.config.voxel_size)
+        self.layers = {layer: client.scene.add_frame(root, show_axes=False) for layer, root in LAYER_ROOTS.items()}
+        self.map = MapUploader(client.scene, map_view, self.style)
+        self.map.show_map(map_view, now)
 
-@dataclass
-class ViewSettings:
-    colour_by: str = "height"  # or "gamma"
-    z_min: float = 0.0
-    z_max: float = 2.5
-    point_size: float = 0.02
-    show_map: bool = True
-    show_scans: bool = True
-    show_trail: bool = True
-    show_gamma: bool = True
-    show_overlays: bool = True
+    def set_layer_visible(self, layer: str, visible: bool) -> None:
+        frame = self.layers.get(layer)
+        if frame is not None:
+            frame.visible = visible
 
+    def set_colour_by(self, mode: str) -> None:
+        if mode in ("height", "gamma"):
+            self.map.set_colour_by(mode, time.monotonic())
 
-class ChunkUploader:
-    """Sends dirty map chunks to the browsers within a byte budget per round, oldest first."""
-
-    def __init__(self, scene: viser.SceneApi, map_view: SharedMap, view: ViewSettings) -> None:
-        self.scene = scene
-        self.map = map_view
-        self.view = view
-        self.pending: OrderedDict = OrderedDict()
-        self.nodes: dict = {}
-        self.points_shown = 0
-        self._sizes: dict = {}
-        self.bytes_sent = 0
-        self.chunks_sent = 0
-
-    def mark(self, keys) -> None:
-        for k in keys:
-            self.pending[k] = None
-
-    def redraw_all(self) -> None:
-        self.mark(self.map.all_chunks())
-
-    def show_map(self, map_view: SharedMap) -> None:
-        """Draw another map from now on: its chunks are all redrawn, the ones it lacks removed."""
-        self.map = map_view
-        keep = map_view.all_chunks()
-        for key in [k for k in self.nodes if k not in keep]:
-            self.nodes.pop(key).remove()
-            self.points_shown -= self._sizes.pop(key, 0)
-        self.pending.clear()
-        map_view.take_dirty()
-        self.mark(sorted(keep))
-
-    def run(self, budget_bytes: int) -> int:
-        sent = 0
-        while self.pending and sent < budget_bytes:
-            key = next(iter(self.pending))
-            got = self.map.chunk(key)
-            if got is None:
-                break  # the map is busy: next round
-            self.pending.pop(key)
-            points, values = got
-            sent += self._send(key, points, values)
-        self.bytes_sent += sent
-        return sent
-
-    def _colours(self, points: np.ndarray, values: np.ndarray | None) -> np.ndarray:
-        v = self.view
-        if v.colour_by == "gamma":
-            cols = np.empty((len(points), 3), dtype=np.uint8)
-            cols[:] = NO_VALUE_RGB
-            if values is not None:
-                ok = np.isfinite(values)
-                if ok.any():
-                    cols[ok] = log_colours(values[ok], *GAMMA_RANGE_CPS)
-            return cols
-        return height_colours(points[:, 2], v.z_min, v.z_max)
-
-    def _send(self, key, points: np.ndarray, values: np.ndarray | None) -> int:
-        name = chunk_node_name(key)
-        old = self.nodes.pop(key, None)
-        self.points_shown -= self._sizes.pop(key, 0)
-        if len(points) == 0:
-            if old is not None:
-                old.remove()
-            return 0
-        size = self.map.chunk_size
-        origin = np.floor(points[0] / size) * size
-        local = (points - origin).astype(np.float16)
-        cols = self._colours(points, values)
-        self.nodes[key] = self.scene.add_point_cloud(
-            name, local, cols, point_size=self.view.point_size, point_shape="square", precision="float16",
-            point_shading="flat", position=tuple(origin), visible=self.view.show_map,
-        )
-        self._sizes[key] = len(points)
-        self.points_shown += len(points)
-        self.chunks_sent += 1
-        return local.nbytes + cols.nbytes
-
-    def set_visible(self, visible: bool) -> None:
-        for node in self.nodes.values():
-            node.visible = visible
+    def set_point_size(self, size: float) -> None:
+        if math.isfinite(size):  # and within the slider's range, whatever the browser sent
+            self.map.set_point_size(min(max(size, POINT_SIZE_RANGE_M[0]), POINT_SIZE_RANGE_M[1]))
 
 
 class SceneView:
-    """Owns the server-scoped scene nodes; :meth:`update_*` are called from the render thread."""
+    """Owns the shared scene nodes and each browser's :class:`ClientScene`; :meth:`update_*` are
+    called from the render thread."""
 
     def __init__(self, server: viser.ViserServer, desc: RobotDescription, urdf_text: str,
                  map_view: SharedMap) -> None:
@@ -164,7 +105,8 @@ class SceneView:
         self.scene = server.scene
         self.desc = desc
         self.map = map_view
-        self.view = ViewSettings(point_size=map_view.config.voxel_size)
+        self.views = ViewController()
+        self.rear_extent_m = 0.3  # how far the robot reaches behind its centre (set with the overlays)
         self.scene.set_up_direction("+z")
         self.scene.add_grid("/floor", width=20.0, height=20.0, cell_size=0.5, section_size=1.0,
                             cell_color=(70, 74, 82), section_color=(95, 100, 110), position=(0.0, 0.0, -0.001),
@@ -175,7 +117,8 @@ class SceneView:
         self._overlay_legs: tuple[float, float] | None = None
         self._robot_state: tuple | None = None
         self.drawn_joints: dict[str, float] = {}
-        self.chunks = ChunkUploader(self.scene, map_view, self.view)
+        self._clients: dict[int, ClientScene] = {}
+        self._clients_lock = threading.Lock()
         self._trail: list[tuple[float, float]] = []
         self._trail_blocks: list = []
         self._gamma_drawn = 0
@@ -184,10 +127,41 @@ class SceneView:
         self._scan_stamps: dict[str, float] = {}
         self._scan_nodes: dict[str, object] = {}
         self.goal_node = None
+        server.on_client_connect(self.client_scene)
+        server.on_client_disconnect(self._forget_client)
+
+    # -- browsers -------------------------------------------------------------------------------
+
+    def client_scene(self, client: viser.ClientHandle) -> ClientScene:
+        """This browser's own part of the scene (made on first use: connect callbacks run in any order)."""
+        with self._clients_lock:
+            own = self._clients.get(client.client_id)
+            if own is None:
+                own = self._clients[client.client_id] = ClientScene(client, self.map, time.monotonic())
+                self.views.add(client)
+            return own
+
+    def _forget_client(self, client: viser.ClientHandle) -> None:
+        with self._clients_lock:
+            own = self._clients.pop(client.client_id, None)
+        if own is not None:
+            own.map.close()  # nothing more for a browser that has gone
+        self.views.forget(client.client_id)
+
+    def client_scenes(self) -> list[ClientScene]:
+        with self._clients_lock:
+            return list(self._clients.values())
+
+    @property
+    def chunks(self) -> UploadProgress:
+        """The map chunks of the browser most behind (drawn and pending), for the status text."""
+        return max((c.map.progress() for c in self.client_scenes()), key=lambda p: len(p.pending),
+                   default=UploadProgress())
 
     # -- robot --------------------------------------------------------------------------------
 
     def update_robot(self, pose: tuple[float, float, float] | None, joints: dict[str, float]) -> None:
+        self.views.update(pose, self.rear_extent_m, time.monotonic())  # the cameras that follow the robot
         if pose is None:
             return
         x, y, th = pose
@@ -208,21 +182,15 @@ class SceneView:
 
     def _draw_overlays(self, phi1: float, phi2: float) -> None:
         z = -self.desc.geometry.wheel_radius + 0.004
-        vis = self.view.show_overlays
-        self.scene.add_line_segments("/robot/overlay/footprint", outline_segments(self.desc, phi1, phi2, z),
-                                     OUTLINE_RGB, thickness=2.0, thickness_units="screen", visible=vis)
+        outline = outline_segments(self.desc, phi1, phi2, z)
+        self.rear_extent_m = max(0.0, -float(outline[..., 0].min()))
+        self.scene.add_line_segments("/robot/overlay/footprint", outline, OUTLINE_RGB, thickness=2.0,
+                                     thickness_units="screen")
         seg, com, _margin = support_segments(self.desc, phi1, phi2, z + 0.002)
         self.scene.add_line_segments("/robot/overlay/support", seg, SUPPORT_RGB, thickness=3.0,
-                                     thickness_units="screen", visible=vis)
+                                     thickness_units="screen")
         self.scene.add_icosphere("/robot/overlay/com", radius=0.02, color=COM_RGB, position=(com[0], com[1], z + 0.01),
-                                 visible=vis, cast_shadow=False)
-
-    def set_overlays_visible(self, visible: bool) -> None:
-        self.view.show_overlays = visible
-        for name in ("footprint", "support", "com"):
-            h = self.scene.get_handle_by_name(f"/robot/overlay/{name}")
-            if h is not None:
-                h.visible = visible
+                                 cast_shadow=False)
 
     def _update_trail(self, x: float, y: float) -> None:
         if self._trail and math.hypot(x - self._trail[-1][0], y - self._trail[-1][1]) < 0.02:
@@ -237,7 +205,7 @@ class SceneView:
         seg = np.stack((np.column_stack((pts[:-1], np.full(len(pts) - 1, 0.003))),
                         np.column_stack((pts[1:], np.full(len(pts) - 1, 0.003)))), axis=1)
         handle = self.scene.add_line_segments(f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0,
-                                              thickness_units="screen", visible=self.view.show_trail)
+                                              thickness_units="screen")
         if block < len(self._trail_blocks):
             self._trail_blocks[block] = handle
         else:
@@ -264,14 +232,16 @@ class SceneView:
             seg = np.stack((np.column_stack((pts[:-1], np.full(len(pts) - 1, 0.003))),
                             np.column_stack((pts[1:], np.full(len(pts) - 1, 0.003)))), axis=1)
             self._trail_blocks.append(self.scene.add_line_segments(
-                f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0, thickness_units="screen",
-                visible=self.view.show_trail))
+                f"/trail/block_{block}", seg, TRAIL_RGB, thickness=3.0, thickness_units="screen"))
 
     def reset_map(self, map_view: SharedMap) -> None:
         """Show another map (review mode: rebuilt for an earlier time): every chunk is redrawn,
         chunks it does not have are removed, and the scans and gamma layer restart."""
         self.map = map_view
-        self.chunks.show_map(map_view)
+        map_view.take_dirty()  # every browser redraws all of it below
+        now = time.monotonic()
+        for own in self.client_scenes():
+            own.map.show_map(map_view, now)
         for h in self._scan_nodes.values():
             h.remove()
         self._scan_nodes = {}
@@ -286,11 +256,6 @@ class SceneView:
             if h is not None:
                 h.remove()
 
-    def set_trail_visible(self, visible: bool) -> None:
-        self.view.show_trail = visible
-        for h in self._trail_blocks:
-            h.visible = visible
-
     # -- scans and map --------------------------------------------------------------------------
 
     def update_scans(self) -> None:
@@ -299,32 +264,26 @@ class SceneView:
             if live is None or self._scan_stamps.get(topic) == live.stamp or len(live.points) == 0:
                 continue
             self._scan_stamps[topic] = live.stamp
+            points = live.points[np.isfinite(live.points).all(axis=1)]
+            if len(points) == 0:
+                continue
+            # float16 about the scan's centre: half the bytes of float32, within 2 mm up to 16 m across
+            centre = np.round((points.min(axis=0) + points.max(axis=0)) / 2.0, 2).astype(np.float64)
             self._scan_nodes[topic] = self.scene.add_point_cloud(
-                f"/scans/{topic}", live.points.astype(np.float32), SCAN_RGB[topic], point_size=0.025,
-                point_shape="circle", precision="float32", point_shading="flat", visible=self.view.show_scans)
-
-    def set_scans_visible(self, visible: bool) -> None:
-        self.view.show_scans = visible
-        for h in self._scan_nodes.values():
-            h.visible = visible
+                f"/scans/{topic}", (points - centre).astype(np.float16), SCAN_RGB[topic], point_size=0.025,
+                point_shape="circle", precision="float16", point_shading="flat", position=tuple(centre))
 
     def update_map(self, budget_bytes: int) -> int:
-        self.chunks.mark(self.map.take_dirty())
-        return self.chunks.run(budget_bytes)
-
-    def set_colour_by(self, mode: str) -> None:
-        if mode != self.view.colour_by:
-            self.view.colour_by = mode
-            self.chunks.redraw_all()
-
-    def set_point_size(self, size: float) -> None:
-        self.view.point_size = size
-        for h in self.chunks.nodes.values():
-            h.point_size = size
-
-    def set_map_visible(self, visible: bool) -> None:
-        self.view.show_map = visible
-        self.chunks.set_visible(visible)
+        """Bring every browser's map up to date, each within ``budget_bytes`` this round; returns
+        the bytes sent to all of them."""
+        now = time.monotonic()
+        changed = self.map.take_dirty()
+        sent = 0
+        for own in self.client_scenes():
+            uploader = own.map
+            uploader.mark(changed, now)
+            sent += uploader.run(budget_bytes, now)
+        return sent
 
     # -- gamma ----------------------------------------------------------------------------------
 
@@ -341,7 +300,7 @@ class SceneView:
             cols = log_colours(r, *GAMMA_RANGE_CPS)
             cols = np.repeat(cols[:, None, :], 2, axis=1)
             handle = self.scene.add_line_segments(f"/gamma/readings_{block}", seg, cols, thickness=4.0,
-                                                  thickness_units="screen", visible=self.view.show_gamma)
+                                                  thickness_units="screen")
             if block < len(self._gamma_blocks):
                 self._gamma_blocks[block] = handle
             else:
@@ -358,27 +317,16 @@ class SceneView:
         self._estimate_seq = seq
         p = tuple(float(v) for v in est.position)
         std = np.maximum(np.asarray(est.std_xyz, dtype=np.float64), 0.01)
-        vis = self.view.show_gamma
-        self.scene.add_icosphere("/gamma/source", radius=0.05, color=(255, 40, 40), position=p, visible=vis,
-                                 cast_shadow=False)
+        self.scene.add_icosphere("/gamma/source", radius=0.05, color=(255, 40, 40), position=p, cast_shadow=False)
         self.scene.add_icosphere("/gamma/source/sigma", radius=1.0, scale=tuple(2.0 * std), color=(255, 60, 60),
-                                 opacity=0.22, visible=vis, cast_shadow=False, receive_shadow=False)
+                                 opacity=0.22, cast_shadow=False, receive_shadow=False)
         self.scene.add_label("/gamma/source/label", f"source {_activity(est.activity_bq)}  ±{2 * std.max():.2f} m (2σ)",
-                             position=(0.0, 0.0, 0.12), visible=vis, anchor="bottom-center")
+                             position=(0.0, 0.0, 0.12), anchor="bottom-center")
         region = getattr(est, "region_points", None)
         if region is not None and len(region) > 0:
             self.scene.add_point_cloud("/gamma/region", np.asarray(region, dtype=np.float32), (255, 80, 80),
                                        point_size=0.03, point_shape="circle", precision="float32",
-                                       point_shading="flat", visible=vis)
-
-    def set_gamma_visible(self, visible: bool) -> None:
-        self.view.show_gamma = visible
-        for h in self._gamma_blocks:
-            h.visible = visible
-        for name in ("/gamma/source", "/gamma/region"):
-            h = self.scene.get_handle_by_name(name)
-            if h is not None:
-                h.visible = visible
+                                       point_shading="flat")
 
     # -- goal marker ----------------------------------------------------------------------------
 

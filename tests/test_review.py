@@ -3,12 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
-import os
 import re
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -33,8 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 NS = "rev"
 
 
-def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2) -> Path:
-    """A simulated agent on a free loopback port, driven forward with cmd_vel while recorded."""
+def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2, inject=None) -> Path:
+    """A simulated agent on a free loopback port, driven forward with cmd_vel while recorded;
+    ``inject(wire)``, if given, is called at every step with the agent's own bus."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     clock = SimClock(start=time.time(), time_scale=1.0)
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
@@ -52,6 +52,8 @@ def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2) -> P
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
                 client.publish("cmd_vel", m.twist(vx, 0.0, 0.0))
+                if inject is not None:
+                    inject(wire)
                 time.sleep(0.05)
             client.publish("cmd_vel", m.twist(0.0, 0.0, 0.0))
             time.sleep(0.3)
@@ -102,7 +104,8 @@ def test_pose_at_t_is_the_recorded_odom(desc, mission, odom):
         assert 3.0 < replay.duration < 6.0
         moved = odom[1][-1, 0] - odom[1][0, 0]
         assert moved > 0.3, f"the robot drove {moved:.2f} m only"
-        for t in (0.0, 1.0, 2.5, 3.3, 1.2, replay.duration):  # forward, then back, then to the end
+        # forward, then back, then to the end (a loaded machine records a little less than 3.3 s)
+        for t in (0.0, 1.0, 2.5, min(3.3, replay.duration - 0.05), 1.2, replay.duration):
             replay.seek(t)
             assert replay.t == pytest.approx(t)
             pose = replay.snapshot().pose
@@ -196,30 +199,20 @@ def test_cli_errors_are_one_line(mission, tmp_path):
 
 @pytest.fixture
 def review_server(mission):
-    from test_station_e2e import wait_until
+    with serve_review(mission) as url:
+        yield url
+
+
+@contextlib.contextmanager
+def serve_review(mission: Path):
+    """``mirrax review`` on a free port; yields the URL it prints (with its token)."""
+    from e2e import mirrax_serving
 
     port = free_tcp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "mirrax.cli", "review", str(mission), "--port", str(port)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    lines: list[str] = []
-    stderr: list[str] = []
-    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
-    threading.Thread(target=lambda: stderr.extend(proc.stderr), daemon=True).start()
-    try:
-        wait_until(lambda: lines or proc.poll() is not None, 60, "the review's URL line")
-        assert proc.poll() is None, f"review exited: {''.join(stderr)[-2000:]}"
-        url = f"http://127.0.0.1:{port}"
-        assert lines[0].startswith(f"MIRRAX review: open {url}"), lines
-        yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 0, "".join(stderr)[-2000:]
+    with mirrax_serving("review", str(mission), "--port", str(port), timeout=60) as review:
+        assert review.port == port
+        yield review.url
+    assert review.proc.returncode == 0, "".join(review.stderr)[-2000:]
 
 
 POSE_RE = re.compile(r"t (-?[\d.]+) s / [\d.]+ s · x (-?[\d.]+) m · y (-?[\d.]+) m")
@@ -240,9 +233,9 @@ def set_time(page, t: float) -> None:
 
 
 def test_review_in_the_browser(review_server, odom, desc, mission):
+    from e2e import CHROMIUM, CHROMIUM_ARGS, canvas_png, wait_until
     from PIL import Image  # noqa: F401 - canvas_png needs it
     from playwright.sync_api import sync_playwright
-    from test_station_e2e import CHROMIUM, CHROMIUM_ARGS, canvas_png, wait_until
 
     if not CHROMIUM.exists():
         pytest.skip("chromium is not installed")
@@ -280,6 +273,55 @@ def test_review_in_the_browser(review_server, odom, desc, mission):
             # play runs the clock on
             page.get_by_role("button", name="Play", exact=True).click()
             wait_until(lambda: (shown_pose(page) or (0,))[0] > 1.3, 10, "the time to advance while playing")
-            page.get_by_role("button", name="Pause", exact=True).click()
+            pause = page.get_by_role("button", name="Pause", exact=True)
+            if pause.count():  # on a slow machine the short mission may have played to its end already
+                pause.click()
+        finally:
+            browser.close()
+
+
+# -- robot text in review: shown as text, never run ------------------------------------------------
+
+XSS = '<img src=x onerror="window.__pwned=1">'
+
+
+def evil_status(seq: int):
+    from robot_agent.wire.status import ServoReport, StatusReport
+
+    return StatusReport(stamp=time.time(), mode=XSS, last_command=XSS, last_outcome="refused: " + XSS,
+                        outcome_seq=seq, faults=(XSS, "| *x* [y](javascript:alert(1))"),
+                        servos=(ServoReport(name=XSS, id=1, fault=XSS),)).to_msg()
+
+
+def test_review_shows_recorded_robot_text_as_text(desc, tmp_path):
+    """A mission whose statuses carry markup in every robot-supplied string: review shows it as
+    text, in the status lines, the Status tab and the notices, and runs none of it."""
+    from e2e import CHROMIUM, CHROMIUM_ARGS
+    from playwright.sync_api import sync_playwright
+
+    if not CHROMIUM.exists():
+        pytest.skip("chromium is not installed")
+    seq = iter(range(1, 1_000_000))
+    evil = record_mission(desc, tmp_path / "evil.mcap", seconds=2.0,
+                          inject=lambda wire: wire.publish("status", evil_status(next(seq))))
+    replay = MissionReplay(evil, desc, progress=None)
+    try:  # a time at which the status in force is a markup-laden one
+        at = next(t for t in np.arange(0.5, replay.duration, 0.05)
+                  if replay.seek(float(t)) is None and replay.snapshot().status.mode == XSS)
+    finally:
+        replay.close()
+    with serve_review(evil) as url, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_context(viewport={"width": 1100, "height": 720}).new_page()
+            page.goto(url)
+            page.get_by_text("REVIEW", exact=False).first.wait_for(timeout=30_000)
+            set_time(page, float(at))
+            page.get_by_text(f"mode {XSS}", exact=False).first.wait_for(timeout=30_000)
+            page.get_by_role("tab", name="Status").click()
+            page.get_by_text(f"⚠ {XSS}", exact=False).first.wait_for(timeout=10_000)
+            page.get_by_text("| *x* [y](javascript:alert(1))", exact=False).first.wait_for(timeout=10_000)
+            assert page.evaluate("() => window.__pwned") is None
+            assert page.locator("img[src=x]").count() == 0
         finally:
             browser.close()

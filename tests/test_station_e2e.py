@@ -8,125 +8,30 @@ drive -> the pilot's browser closing stops the robot.
 
 from __future__ import annotations
 
-import io
 import math
-import os
-import subprocess
-import sys
-import threading
 import time
-from collections import deque
-from pathlib import Path
 
 import numpy as np
 import pytest
+from e2e import CHROMIUM_ARGS, canvas_png, mirrax_serving, open_console, set_drive, wait_until
 
 from groundstation.recording.reader import inspect
-from robot_agent.wire import messages as m
-from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+from robot_agent.wire.session import free_tcp_port
 
 pytestmark = pytest.mark.timeout(150)
 
-ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 DEG = math.pi / 180
-
-
-def wait_until(pred, timeout: float, what: str, interval: float = 0.05):
-    deadline = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < deadline:
-        last = pred()
-        if last:
-            return last
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what} (last: {last})")
-
-
-class Robot:
-    """What the robot reports, heard on its own Zenoh bus (not through the station)."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.bus = Bus.open(ZenohOptions.tool(connect=[endpoint]), "mirrax")
-        self.lock = threading.Lock()
-        self.odom = None
-        self.joints: dict[str, float] = {}
-        self.status = None
-        self.statuses: deque = deque(maxlen=2000)
-        self.bus.subscribe("odom", lambda msg, _r: self._set("odom", msg))
-        self.bus.subscribe("joint_states", lambda msg, _r: self._set("joints", m.joint_positions(msg)))
-        self.bus.subscribe("status", self._on_status)
-
-    def _set(self, name, value) -> None:
-        with self.lock:
-            setattr(self, name, value)
-
-    def _on_status(self, msg, _raw) -> None:
-        with self.lock:
-            self.status = msg
-            self.statuses.append(msg)
-
-    def pose(self) -> tuple[float, float, float] | None:
-        with self.lock:
-            return m.odometry_to_pose2d(self.odom) if self.odom is not None else None
-
-    def speed(self) -> float:
-        with self.lock:
-            vx, vy, wz = m.odometry_to_twist(self.odom)
-        return math.hypot(vx, vy) + abs(wz) * 0.3
-
-    def leg(self, name: str) -> float:
-        with self.lock:
-            return self.joints.get(name, math.nan)
-
-    def outcomes(self, command: str) -> list[str]:
-        with self.lock:
-            return [s.last_outcome for s in self.statuses if s.last_command == command]
-
-    def wait_mode(self, mode: str, timeout: float = 15.0) -> None:
-        wait_until(lambda: self.status is not None and self.status.mode == mode, timeout, f"mode {mode}")
-
-    def close(self) -> None:
-        self.bus.close()
-
-
-@pytest.fixture(scope="module")
-def chromium() -> Path:
-    if not CHROMIUM.exists():
-        subprocess.run(["bash", str(ROOT / "scripts" / "install-system-deps.sh")], check=False)
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed and could not be installed")
-    return CHROMIUM
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     web_port, zenoh_port = free_tcp_port(), free_tcp_port()
     missions = tmp_path_factory.mktemp("missions")
-    cmd = [sys.executable, "-m", "mirrax.cli", "demo", "--port", str(web_port), "--zenoh-port", str(zenoh_port),
-           "--no-gamepad", "--record", str(missions)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    lines: list[str] = []
-    stderr: list[str] = []
-    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
-    threading.Thread(target=lambda: stderr.extend(proc.stderr), daemon=True).start()
-    try:
-        wait_until(lambda: lines or proc.poll() is not None, 60, "the demo's URL line")
-        assert proc.poll() is None, f"demo exited: {''.join(stderr)[-2000:]}"
-        url = f"http://127.0.0.1:{web_port}"
-        assert lines[0].strip() == f"MIRRAX demo: open {url}", lines
-        yield url, f"tcp/127.0.0.1:{zenoh_port}", lines
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    assert len(lines) == 1, f"the demo printed more than its URL line: {lines}"
+    with mirrax_serving("demo", "--port", str(web_port), "--zenoh-port", str(zenoh_port), "--no-gamepad",
+                        "--record", str(missions), timeout=60) as demo:
+        assert demo.port == web_port  # the URL, with the operator token, once
+        yield demo.url, f"tcp/127.0.0.1:{zenoh_port}", demo.lines
+    assert len(demo.lines) == 1, f"the demo printed more than its URL line: {demo.lines}"
     # the station recorded the whole session (on by default) and finished the file on exit
     files = sorted(missions.glob("mission-*.mcap"))
     assert len(files) == 1, files
@@ -136,75 +41,18 @@ def demo(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def robot(demo):
-    r = Robot(demo[1])
-    wait_until(lambda: r.pose() is not None and r.status is not None, 20, "odom and status from the robot")
-    yield r
-    r.close()
-
-
-@pytest.fixture(scope="module")
-def browser(chromium):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-def open_station(browser, url: str):
-    page = browser.new_context(viewport={"width": 1100, "height": 720}).new_page()
-    page.goto(url)
-    page.get_by_text("connected", exact=False).first.wait_for(timeout=30_000)
-    return page
+def browser(playwright, chromium):
+    b = playwright.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS)
+    yield b
+    b.close()
 
 
 @pytest.fixture(scope="module")
 def pilot(browser, demo, robot):
-    page = open_station(browser, demo[0])
+    page = open_console(browser, demo[0])
     yield page
     if not page.is_closed():
         page.context.close()
-
-
-def canvas_png(page) -> np.ndarray:
-    from PIL import Image
-
-    data = page.locator("canvas").first.screenshot()
-    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
-
-
-def set_drive(page, vx: float, enabled: bool) -> None:
-    page.bring_to_front()  # a background tab's timers are throttled, and viser sends inputs from them
-    page.get_by_role("tab", name="Drive").click()
-    box = page.get_by_label("vx (m/s)")
-    # Typed as a person would: a programmatic fill of the same text the field held before the
-    # server snapped it back to 0 is lost in React's value tracking.
-    box.click()
-    box.press("Control+a")
-    box.press_sequentially(str(vx))
-    box.press("Enter")
-    checkbox = page.get_by_label("Drive enabled")
-    if enabled:
-        checkbox.check()
-    else:
-        checkbox.uncheck()
-
-
-def choose_preset(page, name: str, target: str) -> None:
-    """Click a leg preset until the station's preview shows its target. Known bug (issue 11): a
-    preset click sometimes sets leg 1 and leaves leg 2 where it was; this test is about applying
-    a leg change, so it makes sure of the target first rather than fail on that bug."""
-    def shown() -> bool:
-        page.get_by_role("button", name=name, exact=True).click()
-        try:
-            page.get_by_text(target, exact=False).first.wait_for(timeout=2_000)
-        except Exception:  # noqa: BLE001 - playwright's timeout: click again
-            return False
-        return True
-
-    wait_until(shown, 30, f"the preview of preset {name} ({target})", interval=0.2)
 
 
 def test_page_loads_and_canvas_is_not_blank(pilot, robot):
@@ -248,7 +96,8 @@ def test_after_stopping_the_leg_change_applies_and_drawn_legs_move(pilot, robot)
     wait_until(lambda: robot.speed() < 0.01, 10, "the robot to stop")
     robot.wait_mode("idle")
     pilot.get_by_role("tab", name="Legs").click()
-    choose_preset(pilot, "Trapezoid", "Target (70°, -70°)")
+    pilot.get_by_role("button", name="Trapezoid", exact=True).click()
+    pilot.get_by_text("Target (70°, -70°)", exact=False).first.wait_for(timeout=10_000)
     pilot.get_by_role("button", name="Apply legs", exact=True).click()
     wait_until(lambda: "accepted" in robot.outcomes("cmd_legs")[-1:], 10, "cmd_legs accepted")
     # 20 s: the simulated clock runs slower than real time while Chromium renders in software.
@@ -286,7 +135,7 @@ def test_stop_stops_the_robot_and_latches(pilot, robot):
 def test_a_second_browser_cannot_drive(browser, demo, pilot, robot):
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-    observer = open_station(browser, demo[0])
+    observer = open_console(browser, demo[0])
     try:
         assert observer.get_by_role("button", name="Take control", exact=True).is_disabled()
         assert observer.get_by_label("Drive enabled").is_disabled()

@@ -12,9 +12,10 @@ from mirrax.commands import CommandError
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("review", help="replay a recorded mission (MCAP) in the ground station web app")
+    from mirrax.commands.station import add_access_arguments
+
     p.add_argument("file", type=Path, metavar="FILE", help="mission file (.mcap), finished or truncated")
-    p.add_argument("--host", default="127.0.0.1", help="web server address (default 127.0.0.1: this machine only)")
-    p.add_argument("--port", type=int, default=8080, help="web server port (default 8080; the next free one if taken)")
+    add_access_arguments(p)
     p.add_argument("--voxel-size", type=float, default=0.02, metavar="M", help="map voxel size (default 0.02 m)")
     p.add_argument("--max-voxels", type=int, default=5_000_000, metavar="N", help="map memory bound (default 5000000)")
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
@@ -22,12 +23,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mirrax.commands.station import map_config, wait_for_signal
+    from mirrax.commands.station import access_settings, map_config, wait_for_signal
     from robot_agent.description import DescriptionError, load_description
 
     if not 0 <= args.port <= 65535:
         raise CommandError(f"--port must be in [0, 65535], got {args.port}")
     config = map_config(args)
+    access = access_settings(args, "review")
     from groundstation.review import ReviewError, open_replay
 
     try:
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     for notice in replay.load_notices:
         print(f"mirrax review: {notice.title.lower()}: {notice.body}", file=sys.stderr)
     replay.start()
-    app = StationApp(desc, replay, host=args.host, port=args.port, gamepad=False, review=True)
+    app = StationApp(desc, replay, host=args.host, port=args.port, gamepad=False, review=True, **access)
     try:
         app.start()
     except OSError as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -14,12 +15,22 @@ from mirrax.commands import CommandError
 from mirrax.commands.agent import add_zenoh_arguments, zenoh_options
 
 
-def add_web_arguments(p: argparse.ArgumentParser) -> None:
+def add_access_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the web app listens and who may open it (shared with ``mirrax review``)."""
     p.add_argument("--host", default="127.0.0.1", help="web server address (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="web server port (default 8080; the next free one if taken)")
+    p.add_argument("--no-token", action="store_true",
+                   help="let any browser on this machine in without the operator token (loopback only)")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                   help="also accept websockets from this origin, e.g. https://station.site behind a TLS proxy "
+                        "(repeatable; the station's own origins are always accepted)")
+
+
+def add_web_arguments(p: argparse.ArgumentParser) -> None:
+    add_access_arguments(p)
     p.add_argument("--voxel-size", type=float, default=0.02, metavar="M", help="map voxel size (default 0.02 m)")
     p.add_argument("--max-voxels", type=int, default=5_000_000, metavar="N", help="map memory bound (default 5000000)")
-    p.add_argument("--no-gamepad", action="store_true", help="do not look for a gamepad")
+    p.add_argument("--no-gamepad", action="store_true", help="ignore gamepads in the browsers (keyboard only)")
     p.add_argument("--record", type=Path, default=Path("missions"), metavar="DIR",
                    help="record the mission to a new MCAP file in DIR (default ./missions)")
     p.add_argument("--no-record", action="store_true", help="do not record the mission")
@@ -45,6 +56,27 @@ def map_config(args: argparse.Namespace):
     return MapConfig(voxel_size=args.voxel_size, max_voxels=args.max_voxels)
 
 
+def access_settings(args: argparse.Namespace, command: str) -> dict:
+    """StationApp's access keywords from the arguments; warns on stderr when not on loopback."""
+    from groundstation.access import AccessError, is_loopback, normalise_origin
+
+    token = None if getattr(args, "no_token", False) else "new"
+    origins = tuple(getattr(args, "allow_origin", None) or ())
+    try:
+        for origin in origins:
+            normalise_origin(origin)
+    except AccessError as exc:
+        raise CommandError(f"--allow-origin: {exc}") from None
+    if not is_loopback(args.host):
+        if token is None:
+            raise CommandError(f"--host {args.host} is reachable from other machines: refusing to serve it "
+                               "without a token (drop --no-token, or bind 127.0.0.1)")
+        print(f"mirrax {command}: warning: serving on {args.host}, not on loopback: anyone who can reach this "
+              "machine can try the token (plain HTTP: put a TLS proxy in front on an untrusted network)",
+              file=sys.stderr, flush=True)
+    return {"token": token, "allow_origins": origins}
+
+
 def start_station(args: argparse.Namespace, options, desc):
     """Start the link, the recording and the web app with its map (shared with ``mirrax demo``);
     returns (link, app, recording), recording None with ``--no-record``."""
@@ -56,8 +88,9 @@ def start_station(args: argparse.Namespace, options, desc):
         raise CommandError(f"--port must be in [0, 65535], got {args.port}")
     link = RobotLink(options, args.ns, desc)
     # The app subscribes its map to the link's telemetry: made before the link starts, it misses nothing.
+    access = access_settings(args, getattr(args, "command", "station"))
     app = StationApp(desc, link, map_config=map_config(args), host=args.host, port=args.port,
-                     gamepad=not args.no_gamepad)
+                     gamepad=not args.no_gamepad, **access)
     try:
         link.start()
     except (SessionError, ValueError) as exc:
