@@ -20,6 +20,6 @@ setup(
     package_data={
         **{name: ["*"] for name in asset_packages},
         "robot_agent.servos.dynamixel": ["*.toml"],  # the control tables
-        "groundstation": ["input_page/*"],  # the pilot's input page (WIP issue 11)
+        "groundstation": ["input_page/*"],  # the pilot's input page
     },
 )

@@ -1,6 +1,7 @@
 """Synthetic front-LiDAR scans of a wall with a round port, cast in 2D (no simulator): the wall's
 face, the port's channel (its sides at +-c/2 of the axis, as a horizontal scan at the LiDAR's height
-cuts them) and a back wall beyond. Used by the port finder's and the assistant's tests."""
+cuts them) and a back wall beyond. Used by the port finder's and the assistant's tests; and where a
+robot stands against the default world's port wall (the transit's end-to-end tests)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ import numpy as np
 
 from robot_agent.description import RobotDescription
 from robot_agent.model import frames
+from robot_agent.model.geometry import outline
 from robot_agent.model.port_finder import PlanarScan, PortSpec
+from robot_agent.sim.world_builder import LAYOUT
 
 
 @dataclass(frozen=True)
@@ -76,3 +79,21 @@ def chord_at_lidar(desc: RobotDescription) -> float:
     """The port's width at the front LiDAR's height (m)."""
     mount = frames.front_lidar_in_base(desc, 0.0)
     return PortSpec.from_description(desc).chord(desc.geometry.wheel_radius + mount[2, 3])
+
+
+def robot_corners(desc: RobotDescription, x) -> np.ndarray:
+    """The plan-view outline's corners at pose x = [p_x, p_y, theta, phi_1, phi_2] (odom, m, rad)."""
+    c, s = math.cos(x[2]), math.sin(x[2])
+    return np.vstack([r.corners() for r in outline(desc, x[3], x[4])]) @ np.array([[c, s], [-s, c]]) + x[:2]
+
+
+def wholly_in_the_cell(desc: RobotDescription, x) -> bool:
+    """The whole robot beyond the default world's port wall, inside the cell."""
+    corners = robot_corners(desc, x)
+    return bool(np.all(corners[:, 0] > LAYOUT.wall_x[1]) and np.all(corners[:, 0] < LAYOUT.cell_x)
+                and np.all(np.abs(corners[:, 1]) < LAYOUT.half_width))
+
+
+def wholly_before_the_wall(desc: RobotDescription, x) -> bool:
+    """The whole robot on the operators' side of the default world's port wall."""
+    return bool(np.all(robot_corners(desc, x)[:, 0] < LAYOUT.wall_x[0]))

@@ -10,13 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from port_scenes import wholly_in_the_cell
 
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import WHEELS, Agent
 from robot_agent.agent.simulated import SimulatedMirrax
-from robot_agent.model.geometry import outline
 from robot_agent.sim.world import StartPose, load_world
-from robot_agent.sim.world_builder import LAYOUT
 from robot_agent.wire import messages as m
 from robot_agent.wire.status import StatusReport
 
@@ -57,14 +56,6 @@ def fly(agent: Agent, sim: SimulatedMirrax, limit: float = TRANSIT_LIMIT_S) -> t
         if not agent.assist.active:
             break
     return steps, touched
-
-
-def wholly_in_the_cell(desc, x: np.ndarray) -> bool:
-    c, s = math.cos(x[2]), math.sin(x[2])
-    corners = np.vstack([r.corners() for r in outline(desc, x[3], x[4])]) @ np.array([[c, s], [-s, c]]) + x[:2]
-    inner = LAYOUT.half_width
-    return bool(np.all(corners[:, 0] > LAYOUT.wall_x[1]) and np.all(corners[:, 0] < LAYOUT.cell_x)
-                and np.all(np.abs(corners[:, 1]) < inner))
 
 
 def test_transit_port_from_the_demos_start_ends_in_the_cell_at_u(desc, capsys):
