@@ -30,6 +30,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
@@ -48,6 +49,7 @@ from groundstation.panel import ClientPanel
 from groundstation.pilot import PilotLock
 from groundstation.pilot_input import HEARTBEAT_TIMEOUT_S, HELD_FRESH_S, InputBeat, StopPress, input_twist
 from groundstation.presets import DRIVE_LIMITS
+from groundstation.recording.writer import RecordingHealth
 from groundstation.scene import SceneView
 from groundstation.status_text import detail_markdown, status_html
 from robot_agent.description import RobotDescription
@@ -110,6 +112,9 @@ class StationApp:
         self._drive_refused = threading.Event()
         self._camera_set = False
         self._urdf_checked = False
+        # The mission recording's health (set by whoever records: mirrax.commands.station), shown to all.
+        self.recording_health: Callable[[], RecordingHealth] | None = None
+        self._recording_error_told = False
         self._watch: threading.Thread | None = None
         self.gateway: StationGateway | None = None
         self.server: viser.ViserServer | None = None
@@ -464,9 +469,14 @@ class StationApp:
             due["panels"] = now + 0.25
             if self.review:
                 self._refresh_timeline()
+            recording = self.recording_health() if self.recording_health is not None else None
+            if recording is not None and recording.error and not self._recording_error_told:
+                self._recording_error_told = True
+                self._broadcast(Notice("fault", "Recording stopped", f"{recording.error}. The file keeps what was "
+                                       "written before; the robot is not affected."))
             status_md = status_html(snap, sv.drawn_joints, pilot=self.pilot.pilot,
-                                    replay=self.link if self.review else None)
-            detail_md = detail_markdown(snap, sv.map, sv.chunks)
+                                    replay=self.link if self.review else None, recording=recording)
+            detail_md = detail_markdown(snap, sv.map, sv.chunks, recording=recording)
             for panel in self._panels():
                 panel.update_status(status_md, detail_md, snap)
 

@@ -15,6 +15,7 @@ import numpy as np
 from groundstation.escaping import html_text, md_text
 from groundstation.link import Snapshot
 from groundstation.mapping.gamma import SourceEstimate
+from groundstation.recording.writer import RecordingHealth
 
 DOT = '<span style="color:{c};font-size:1.1em">&#9679;</span>'
 STOP_BADGE = ('<span style="background:#e03131;color:#fff;padding:0 6px;border-radius:3px;font-weight:700">'
@@ -34,8 +35,18 @@ def _link_line(snap: Snapshot, replay: Any | None) -> str:
     return f"{DOT.format(c='#e03131')} <b>NO LINK</b> · waiting for the robot"
 
 
-def status_html(snap: Snapshot, drawn: dict[str, float], *, pilot: int | None, replay: Any | None = None) -> str:
-    """The panel's status lines: link, mode, legs and pilot, the last command's outcome."""
+def recording_text(h: RecordingHealth) -> str:
+    """One line of a recording's health (plain text: escape it for where it goes)."""
+    if h.error is not None:
+        return f"STOPPED: {h.error} ({h.messages:,} messages kept, {h.lost:,} lost since)"
+    return (f"{h.path.name} · {h.bytes_written / 1e6:.1f} MB · {h.rate_hz:.0f} msg/s · "
+            f"flushed {h.last_flush_age_s:.1f} s ago")
+
+
+def status_html(snap: Snapshot, drawn: dict[str, float], *, pilot: int | None, replay: Any | None = None,
+                recording: RecordingHealth | None = None) -> str:
+    """The panel's status lines: link, mode, legs and pilot, the last command's outcome; a
+    recording that stopped, in red."""
     st = snap.status
     legs = f"φ1 {math.degrees(drawn.get('leg_1', 0.0)):.1f}°, φ2 {math.degrees(drawn.get('leg_2', 0.0)):.1f}°"
     if st is None:
@@ -55,12 +66,15 @@ def status_html(snap: Snapshot, drawn: dict[str, float], *, pilot: int | None, r
         colour = "#ff8787" if st.last_outcome.startswith("refused") else "#8ce99a"
         last = (f"<br>last: <code>{html_text(st.last_command)}</code> "
                 f'<span style="color:{colour}">{html_text(st.last_outcome)}</span>')
+    rec = ""
+    if recording is not None and recording.error is not None:
+        rec = f'<br><span style="color:#ff8787">recording {html_text(recording_text(recording))}</span>'
     return (f'<div style="font-size:0.85em;line-height:1.5;padding:0 2px">'
-            f"{_link_line(snap, replay)}<br>{line2}<br>{line3}{assist}{last}</div>")
+            f"{_link_line(snap, replay)}<br>{line2}<br>{line3}{assist}{last}{rec}</div>")
 
 
-def detail_markdown(snap: Snapshot, map_view: Any, chunks: Any) -> str:
-    """The Status tab: robot, clock, link, map and gamma rows; the servo table."""
+def detail_markdown(snap: Snapshot, map_view: Any, chunks: Any, recording: RecordingHealth | None = None) -> str:
+    """The Status tab: robot, clock, link, recording, map and gamma rows; the servo table."""
     st = snap.status
     ms = map_view.stats
     rates = snap.rates_hz
@@ -81,6 +95,7 @@ def detail_markdown(snap: Snapshot, map_view: Any, chunks: Any) -> str:
             if snap.clock_offset_ms else "")),
         ("link", f"age {snap.age_s:.2f} s · odom {rates.get('odom', 0):.0f} Hz · "
                  f"top LiDAR {rates.get('scan_top', 0):.0f} Hz · gamma {rates.get('gamma', 0):.0f} Hz"),
+        *([("recording", md_text(recording_text(recording)))] if recording is not None else []),
         ("map", f"{ms.voxels:,} voxels ({map_view.config.voxel_size * 100:.0f} cm) · "
                 f"{len(chunks.nodes)} chunks drawn · {len(chunks.pending)} pending · {ms.memory_bytes / 1e6:.0f} MB"),
         ("scans", f"{ms.scans_placed:,} placed · queue {ms.queue_len} · dropped {ms.scans_dropped} · "

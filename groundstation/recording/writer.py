@@ -5,18 +5,25 @@ definition text with its dependencies), ``cdr`` message encoding, zstd chunks, t
 ``/<ns>/<topic>``. Mission metadata goes in a ``mission`` metadata record at the start and a
 ``mission_end`` record at the end; the URDF and the robot description travel as attachments.
 
-Crash safety: the open chunk is closed and written at least every ``flush_interval_s`` (1 s), so a
-writer killed at any moment leaves a file readable up to its last complete chunk;
+Crash safety: the open chunk is closed, written and fsynced at least every ``flush_interval_s``
+(1 s), so a writer killed at any moment leaves a file readable up to its last complete chunk;
 :func:`groundstation.recording.reader.repair` finishes such a file. Rotation by size or time
 closes the file properly and continues in the next one of the mission.
+
+Faults: a file that cannot be opened raises :class:`RecordingError` (one line, naming the file);
+an existing ``--out`` is refused, never overwritten. A write that fails later (disk full) stops
+the recording, keeps what is on disk, and is reported in :meth:`MissionRecorder.health` rather
+than raised into the caller's thread; ``close`` never raises or hangs.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import logging
+import os
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +53,27 @@ class MissionMetadata:
     def record(self) -> dict[str, str]:
         return {"robot": self.robot, "operator": self.operator, "site": self.site,
                 "namespace": self.namespace, "start": self.started}
+
+
+class RecordingError(OSError):
+    """The mission file cannot be written (a one-line reason naming the file)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingHealth:
+    """What the operator is shown of a recording: where it goes, how it is going, what failed."""
+
+    path: Path
+    bytes_written: int
+    messages: int
+    rate_hz: float  # messages per second over the last few seconds
+    last_flush_age_s: float  # since the last chunk reached the disk (fsync)
+    error: str | None  # set once writing failed: nothing after it is recorded
+    lost: int  # messages that arrived after the error
+
+
+def _reason(path: Path, exc: OSError) -> str:
+    return f"{path}: {exc.strerror or type(exc).__name__}"
 
 
 def ros_topic(ns: str, topic: str) -> str:
@@ -87,10 +115,27 @@ class _File:
     def size(self) -> int:
         return self.stream.tell()
 
+    def flush(self) -> None:
+        """Close the open chunk and put it on the disk (fsync: a power cut keeps it too)."""
+        self.writer.flush()
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
+
     def close(self, end: dict[str, str]) -> None:
-        self.writer.add_metadata("mission_end", end)
-        self.writer.finish()
-        self.stream.close()
+        try:
+            self.writer.add_metadata("mission_end", end)
+            self.writer.finish()
+            self.stream.flush()
+            os.fsync(self.stream.fileno())
+        finally:
+            self.stream.close()
+
+    def abandon(self) -> None:
+        """Let go of a file that can no longer be written (its complete chunks stay readable)."""
+        try:
+            self.stream.close()
+        except OSError:
+            pass  # the buffered tail cannot reach a full disk either
 
 
 class MissionRecorder:
@@ -122,17 +167,34 @@ class MissionRecorder:
         self.rotate_s = rotate_s
         stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         if directory:
-            out.mkdir(parents=True, exist_ok=True)
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecordingError(_reason(out, exc)) from None
             self._base = out / f"mission-{stamp}"
+            n = 1
+            while self._base.with_suffix(".mcap").exists():  # a mission already begun this second
+                n += 1
+                self._base = out / f"mission-{stamp}-{chr(ord('a') + n - 2)}"
         else:
-            out.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                out.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecordingError(_reason(out.parent, exc)) from None
             self._base = out.with_suffix("")
         self._single = out if not directory else None
+        if self._single is not None and self._single.exists():
+            raise RecordingError(f"{self._single}: exists; choose another --out (a mission is never overwritten)")
         self._lock = threading.Lock()
         self._part = 1
         self.paths: list[Path] = []
         self.messages = 0
         self.dropped_unknown = 0
+        self.error: str | None = None
+        self.lost = 0
+        self._closed_bytes = 0  # of the parts already closed
+        self._last_flush = time.monotonic()
+        self._recent: deque[tuple[float, int]] = deque(maxlen=16)  # (monotonic, messages) at flushes
         self._file = self._open()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mirrax-record-flush", daemon=True)
@@ -145,7 +207,12 @@ class MissionRecorder:
 
     def _open(self) -> _File:
         path = self._path()
-        f = _File(path, self.meta, self._part)
+        if path.exists() and path != self._single:  # two missions begun in the same second
+            raise RecordingError(f"{path}: exists; a mission is never overwritten")
+        try:
+            f = _File(path, self.meta, self._part)
+        except OSError as exc:
+            raise RecordingError(_reason(path, exc)) from None
         self.paths.append(path)
         log.info("recording to %s", path)
         return f
@@ -163,21 +230,40 @@ class MissionRecorder:
             return
         now = log_time_ns if log_time_ns is not None else time.time_ns()
         with self._lock:
+            if self.error is not None:
+                self.lost += 1
+                return
             if self._file is None:
                 return
-            self._maybe_rotate()
-            f = self._file
-            f.writer.add_message(f.channel(self.meta.namespace, topic, t.msgtype), now,
-                                 payload, publish_time_ns if publish_time_ns is not None else now, sequence=f.messages)
+            try:
+                self._maybe_rotate()
+                f = self._file
+                f.writer.add_message(f.channel(self.meta.namespace, topic, t.msgtype), now, payload,
+                                     publish_time_ns if publish_time_ns is not None else now, sequence=f.messages)
+            except OSError as exc:
+                self._fail(exc)
+                self.lost += 1
+                return
             f.messages += 1
             self.messages += 1
+
+    def _fail(self, exc: OSError) -> None:
+        """Writing failed (disk full, a removed drive): stop writing, keep what is on disk, say why."""
+        path = self._file.path if self._file is not None else self._path()
+        self.error = str(exc) if isinstance(exc, RecordingError) else _reason(path, exc)
+        log.error("recording stopped: %s", self.error)
+        if self._file is not None:
+            self._file.abandon()
+            self._file = None
 
     def _maybe_rotate(self) -> None:
         f = self._file
         too_big = self.rotate_bytes is not None and f.size() >= self.rotate_bytes
         too_old = self.rotate_s is not None and time.monotonic() - f.opened >= self.rotate_s
         if too_big or too_old:
+            self._closed_bytes += f.size()
             f.close(self._end_record())
+            self._file = None
             self._part += 1
             self._file = self._open()
 
@@ -189,18 +275,40 @@ class MissionRecorder:
             self.flush()
 
     def flush(self) -> None:
-        """Close the open chunk and write it out (what makes a killed recording readable)."""
+        """Close the open chunk and put it on the disk (what makes a killed recording readable)."""
         with self._lock:
-            if self._file is not None:
-                self._file.writer.flush()
-                self._file.stream.flush()
+            if self._file is None:
+                return
+            try:
+                self._file.flush()
+            except OSError as exc:
+                self._fail(exc)
+                return
+            now = time.monotonic()
+            self._last_flush = now
+            self._recent.append((now, self.messages))
+
+    def health(self) -> RecordingHealth:
+        with self._lock:
+            now = time.monotonic()
+            size = self._closed_bytes + (self._file.size() if self._file is not None else 0)
+            rate = 0.0
+            if len(self._recent) >= 2 and self._recent[-1][0] > self._recent[0][0]:
+                (t0, n0), (t1, n1) = self._recent[0], self._recent[-1]
+                rate = (n1 - n0) / (t1 - t0)
+            return RecordingHealth(self.paths[-1], size, self.messages, rate, now - self._last_flush, self.error,
+                                   self.lost)
 
     def close(self) -> None:
+        """Finish the file; never raises and never hangs on a failed disk (the error stays in ``error``)."""
         self._stop.set()
         self._flusher.join(timeout=2)
         with self._lock:
             if self._file is not None:
-                self._file.close(self._end_record())
+                try:
+                    self._file.close(self._end_record())
+                except OSError as exc:
+                    self._fail(exc)
                 self._file = None
 
     def __enter__(self) -> MissionRecorder:

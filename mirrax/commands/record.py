@@ -54,10 +54,12 @@ def repair(path: Path) -> int:
 
 def record(args: argparse.Namespace) -> int:
     from groundstation.recording.live import NamespaceRecorder
-    from groundstation.recording.writer import MissionMetadata, MissionRecorder
+    from groundstation.recording.writer import MissionMetadata, MissionRecorder, RecordingError
     from robot_agent.description import DEFAULT_DESCRIPTION
     from robot_agent.wire.session import Bus, SessionError
 
+    if args.out.exists():  # before connecting: a mission is never overwritten
+        raise CommandError(f"{args.out}: exists; choose another --out (a mission is never overwritten)")
     try:
         bus = Bus.open(zenoh_options(args, agent=False), args.ns)
     except (SessionError, ValueError) as exc:
@@ -66,11 +68,15 @@ def record(args: argparse.Namespace) -> int:
     meta = MissionMetadata(robot="MIRRAX", operator=args.operator, site=args.site, namespace=args.ns,
                            robot_description=urdf.data if urdf is not None else "",
                            description_toml=DEFAULT_DESCRIPTION.read_text())
-    recorder = MissionRecorder(
-        args.out, meta,
-        rotate_bytes=int(args.rotate_mb * 1e6) if args.rotate_mb else None,
-        rotate_s=args.rotate_min * 60 if args.rotate_min else None,
-    )
+    try:
+        recorder = MissionRecorder(
+            args.out, meta,
+            rotate_bytes=int(args.rotate_mb * 1e6) if args.rotate_mb else None,
+            rotate_s=args.rotate_min * 60 if args.rotate_min else None,
+        )
+    except RecordingError as exc:
+        bus.close()
+        raise CommandError(f"cannot record: {exc}") from None
     live = NamespaceRecorder(bus.session, args.ns, recorder)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -80,13 +86,19 @@ def record(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         while not stop.wait(1.0):
-            print(f"\rmirrax record: {recorder.messages} messages, {time.monotonic() - t0:.0f} s -> {recorder.path}",
+            h = recorder.health()
+            print(f"\rmirrax record: {h.messages} messages, {h.bytes_written / 1e6:.1f} MB, {h.rate_hz:.0f} msg/s, "
+                  f"flushed {h.last_flush_age_s:.1f} s ago, {time.monotonic() - t0:.0f} s -> {h.path}",
                   end="", file=sys.stderr, flush=True)
-            if args.duration is not None and time.monotonic() - t0 >= args.duration:
+            if h.error is not None or (args.duration is not None and time.monotonic() - t0 >= args.duration):
                 break
     finally:
         live.close()
         recorder.close()
         bus.close()
-    print(f"\nmirrax record: {recorder.messages} messages in {', '.join(map(str, recorder.paths))}", file=sys.stderr)
+    h = recorder.health()
+    print(f"\nmirrax record: {h.messages} messages in {', '.join(map(str, recorder.paths))}", file=sys.stderr)
+    if h.error is not None:
+        raise CommandError(f"recording stopped: {h.error}; the file keeps what was written before "
+                           f"({h.messages} messages, {h.lost} lost after)")
     return 0

@@ -96,6 +96,8 @@ def start_station(args: argparse.Namespace, options, desc):
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     recording = None if args.no_record else start_recording(args, link)
+    if recording is not None:
+        app.recording_health = recording.recorder.health  # shown to every browser
     try:
         app.start()
     except OSError as exc:
@@ -117,9 +119,9 @@ def start_recording(args: argparse.Namespace, link):
                            description_toml=toml_path.read_text())
     try:
         recorder = MissionRecorder(args.record, meta, directory=True)
-    except OSError as exc:
+    except OSError as exc:  # RecordingError: one line naming the file
         link.close()
-        raise CommandError(f"cannot record to {args.record}: {exc.strerror}") from None
+        raise CommandError(f"cannot record: {exc} (--no-record runs without)") from None
     return NamespaceRecorder(link.bus.session, args.ns, recorder)
 
 
@@ -127,11 +129,13 @@ def stop_station(link, app, recording) -> None:
     """Close in order: the web app, the recording (while the session is open), the link."""
     if app is not None:
         app.close()
-    if recording is not None:
-        recording.close()
-        recording.recorder.close()
-    if link is not None:
-        link.close()
+    try:
+        if recording is not None:
+            recording.close()
+            recording.recorder.close()  # never raises: a full disk's error stays in its health
+    finally:
+        if link is not None:
+            link.close()
 
 
 POLL_S = 0.5  # how soon a watched condition (e.g. the demo's agent died) is noticed
