@@ -182,3 +182,20 @@ def test_start_is_refused_with_a_reason(desc, world):
     agent.submit("cmd_mode", m.mode_command(assist=m.TRANSIT_PORT))
     agent.run_for(0.02)
     assert agent.outcome.text.startswith("refused: transit_port is already running")
+
+
+def test_a_fold_that_turns_the_base_faces_the_port_again_and_passes(desc, world):
+    """Measured on a starved demo (its loop at 20 Hz): the fold turned the base 15 deg and slid it
+    44 mm, and close to the wall the channel then shows no gap. The assistant turns back onto the
+    axis it had before the fold, then refines it head-on and goes on."""
+    agent, sim = make_agent(desc, world)
+    start(agent)
+    run_until(agent, "approach")
+    sim.body.x[:3] += [0.019, -0.044, -0.265]  # what the starved fold did to the base
+    agent.run_for(0.2)
+    assert "facing the port again" in status(agent).assist_step, status(agent).assist_step
+    steps, touched = fly(agent, sim)
+    assert status(agent).assist_step.startswith("done"), status(agent).assist_step
+    assert steps[:1] == ["approach"] and steps[-4:] == ["straighten", "pass", "open", "done"], steps
+    assert not touched
+    assert wholly_in_the_cell(desc, sim.body.pose())

@@ -64,6 +64,10 @@ CORRIDOR_MARGIN_M = 0.05
 # Finding: this many agreeing scans; a scan this far (m, rad) from the others is not the port.
 FIND_SCANS = 5
 REFINE_SCANS = 10
+# Off the pre-fold axis by more than this after the fold, the robot faces the port again before the
+# head-on scans (m, rad): 6 deg off at the approach's stand-off, the channel shows no gap at all.
+REFACE_M = 0.01
+REFACE_RAD = math.radians(1.5)
 GATE_M = 0.02
 GATE_RAD = math.radians(2.0)
 FUSED_SCANS = 30
@@ -281,6 +285,8 @@ class PortTransit:
         self.reason = ""
         self.fusion = AxisFusion()
         self.head_on = 0  # findings since the fold
+        self.prior: PortAxis | None = None  # the axis as the scans gave it before the fold
+        self._refacing = False
         self.last_finding = PortFinding(None, 0.0, "no scan yet")
         self.last_seen = now
         self.far: float | None = None  # the channel's far end along the axis (m)
@@ -473,6 +479,7 @@ class PortTransit:
             self._next(Step.APPROACH, inp.now)
             # From here the axis is the folded leg's head-on scans' alone: better than the oblique
             # ones, and in odom as it is now (odometry drifts over the drive to the wall).
+            self.prior = self.fusion.axis
             self.fusion = AxisFusion()
             self.head_on = 0
             self.last_seen = inp.now
@@ -490,6 +497,9 @@ class PortTransit:
 
     def _approach(self, inp: Inputs) -> Command:
         if self.head_on < REFINE_SCANS:
+            reface = self._reface(inp)
+            if reface is not None:
+                return reface
             self.detail = f"refining the port axis head-on ({self.head_on}/{REFINE_SCANS} scans)"
             lost = self._lost(inp)
             return self._fail(f"{lost} after the fold") if lost else Command()
@@ -501,6 +511,27 @@ class PortTransit:
         if arrived:
             self._next(Step.STRAIGHTEN, inp.now)
         return cmd
+
+    def _reface(self, inp: Inputs) -> Command | None:
+        """Face the port again, where it was before the fold, if the fold moved the base off it.
+
+        Close to the wall the channel is seen only head-on: a few degrees off, its far end hides
+        behind its sides and no scan shows a gap. A fold moves the base a little (slip; a loop
+        running late on a busy computer compensates the legs' sweep late); this turns and slides
+        back onto the axis, without advancing, before the head-on scans are counted."""
+        if self.prior is None:
+            return None
+        target = -(self.cfg.front_reach_l + STANDOFF_M)
+        _, e_a, e_l, e_th = axis_twist(inp.x, self.prior, target, self.cfg.kp, ALIGN_SPEED)
+        off = abs(e_l) > REFACE_M or abs(e_th) > REFACE_RAD
+        settled = abs(e_l) < ARRIVED_M and abs(e_th) < ARRIVED_RAD
+        self._refacing = off or (self._refacing and not settled)
+        if not self._refacing:
+            return None
+        self.last_seen = inp.now  # not lost while it turns back to where the port is
+        self.detail = f"facing the port again after the fold ({math.degrees(e_th):+.1f} deg, {e_l * 1e3:+.0f} mm off)"
+        twist, *_ = axis_twist(inp.x, self.prior, target - e_a, self.cfg.kp, ALIGN_SPEED)  # hold the distance
+        return Command(twist)
 
     def _on_axis(self, inp: Inputs, axis: PortAxis, target: float, speed: float) -> tuple[Command, bool]:
         """Drive forward along the axis until F_b's a reaches ``target``, moving on only while every
