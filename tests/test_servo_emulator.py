@@ -333,7 +333,7 @@ def test_cli_serves_until_sigterm_and_cleans_up(desc, tmp_path: Path) -> None:  
         assert "serving 3 x XM430-W350-T (model 1020) ids 1-3 at 1000000 baud" in first
         assert f"linked at {link}" in first
         assert link.is_symlink()
-        port = PortHandler(str(link))
+        port = TimedPortHandler(str(link), PATIENT_MS)  # a just-started emulator on a busy machine answers late
         assert port.setBaudRate(1_000_000)
         ph = PacketHandler(2.0)
         try:

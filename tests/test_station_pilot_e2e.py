@@ -244,8 +244,8 @@ def test_a_frozen_browser_with_the_drive_latched_stops_the_robot_within_1_s(pilo
     try:
         page = open_console(browser.browser, demo[0], FAKE_GAMEPAD)
         take_control(page)
-        set_drive(page, -0.2, True)  # back, the way the last test came
-        wait_driving(robot, demo, "the robot driving with the drive latched")
+        set_drive(page, -0.2, True)  # back, the way the last test came: 0.1 m/s at the speed scale 0.5
+        wait_driving(robot, demo, "the robot driving with the drive latched", above=0.05)
         frozen = browser.signal_all(signal.SIGSTOP)
         t_freeze = time.monotonic()
         stop_s = time_to_stop(robot, t_freeze)
