@@ -3,6 +3,9 @@
 The map is rebuilt by the station's own :class:`~groundstation.mapping.mission_map.MissionMap`,
 fed the recorded messages in file order, so an export is the map the operator saw live. Points,
 detector positions and boresights are in odom (m); stamps are the robot's (s).
+
+A damaged file exports what could be read (the reader resyncs past bad chunks); :func:`loss_line`
+says what was lost, and ``mirrax export`` then exits non-zero after writing the export.
 """
 
 from __future__ import annotations
@@ -50,12 +53,23 @@ class Rebuilt:
         return self.last_stamp - self.first_stamp
 
 
+def loss_line(report: ReadReport) -> str | None:
+    """One line when messages of the file could not be read (kept and lost counts, when), else None.
+
+    A killed writer's unfinished tail is not a loss (it never was a complete record in the file).
+    """
+    if not report.lost_anything:
+        return None
+    return (f"{report.path}: part of the file is unreadable: kept {report.messages} messages, "
+            f"{report.describe_loss()}; the export holds what was kept")
+
+
 Progress = Callable[[int], None]
 
 
 def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
                 progress: Progress | None = None) -> Rebuilt:
-    """Replay the mission's telemetry into a MissionMap; what cannot be read is reported, not fatal."""
+    """Replay the mission's telemetry into a MissionMap; what cannot be read is in ``report``, not fatal."""
     if not voxel_size > 0:
         raise ExportError(f"voxel size must be positive, got {voxel_size}")
     # Every reading of the mission is kept (the live view keeps a bounded window).

@@ -123,13 +123,16 @@ def test_killed_recorder_is_readable_and_repairable(desc, robot, tmp_path):
     last = max(msg.log_time_ns for msg in read_messages(path))
     # chunks are closed at least every second: at most ~1 s of data is lost
     assert (killed_at - last) / 1e9 < 1.5
+    original = path.read_bytes()
     out = subprocess.run([MIRRAX, "record", "--repair", str(path)], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert f"kept {report.messages} messages" in out.stdout
-    fixed = inspect(path)
+    assert out.returncode == 0, out.stderr  # a killed writer's complete chunks all read: nothing lost
+    assert f"kept {report.messages} messages" in out.stdout and "nothing lost" in out.stdout
+    assert path.read_bytes() == original  # the repair is a new file; the original is kept as it was
+    repaired = path.with_name("killed.repaired.mcap")
+    fixed = inspect(repaired)
     assert fixed.complete and fixed.messages == report.messages
     assert fixed.metadata["mission_end"]["repaired"] == "true"
-    with RosbagsReader(path) as bag:
+    with RosbagsReader(repaired) as bag:
         assert bag.message_count == report.messages
 
 

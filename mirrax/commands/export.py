@@ -1,4 +1,9 @@
-"""``mirrax export FILE``: the point cloud (PLY/PCD) and the gamma readings (CSV) of a mission."""
+"""``mirrax export FILE``: the point cloud (PLY/PCD) and the gamma readings (CSV) of a mission.
+
+A file part of which could not be read is still exported from what was kept; the command then exits
+non-zero with one line saying how many messages were kept and lost (a truncated tail alone is not a
+loss: it exits 0 with a note).
+"""
 
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from groundstation.export import (
         ExportError,
+        loss_line,
         map_arrays,
         rebuild_map,
         source_estimate,
@@ -62,9 +68,12 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     report = rebuilt.report
-    if not report.complete:
+    lost = loss_line(report)  # raised once the export is written: what was kept is still exported
+    if lost is None and report.truncated_at is not None:
         print(f"mirrax export: {args.file} is truncated ({report.error}); exporting the {report.messages} "
               "messages that could be read", file=sys.stderr)
+    elif lost is None and report.damaged:
+        print(f"mirrax export: {args.file}: {report.describe_loss()}", file=sys.stderr)
     mission_map = rebuilt.mission_map
     stats = mission_map.stats
     print(f"mission {rebuilt.duration_s:.1f} s: {stats.scans_placed} scans placed "
@@ -85,4 +94,6 @@ def run(args: argparse.Namespace) -> int:
     except ExportError as exc:
         raise CommandError(str(exc)) from None
     print(f"export took {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    if lost is not None:
+        raise CommandError(lost)
     return 0

@@ -15,9 +15,10 @@ from mirrax.commands.agent import add_zenoh_arguments, zenoh_options
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("record", help="record a robot's messages to an MCAP mission file")
-    what = p.add_mutually_exclusive_group(required=True)
-    what.add_argument("--out", type=Path, metavar="FILE", help="mission file to write (.mcap)")
-    what.add_argument("--repair", type=Path, metavar="FILE", help="finish a file whose writer was killed")
+    p.add_argument("--out", type=Path, metavar="FILE",
+                   help="mission file to write (.mcap); with --repair, the repaired copy (default NAME.repaired.mcap)")
+    p.add_argument("--repair", type=Path, metavar="FILE",
+                   help="write what can be read of a killed or damaged recording as a new finished file")
     p.add_argument("--operator", default="", help="operator name for the mission metadata")
     p.add_argument("--site", default="", help="site or world name for the mission metadata")
     p.add_argument("--rotate-mb", type=float, default=None, metavar="MB", help="start a new file past this size")
@@ -29,26 +30,36 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.repair is not None:
-        return repair(args.repair)
+        return repair(args.repair, args.out)
+    if args.out is None:
+        raise CommandError("give --out FILE to record, or --repair FILE")
     return record(args)
 
 
-def repair(path: Path) -> int:
-    from groundstation.recording.reader import MissionFileError, inspect
+def repair(path: Path, out: Path | None = None) -> int:
+    """Exit 0 when nothing was lost (a killed writer's unfinished tail closed: "repaired, nothing lost"),
+    2 with the same one line on stderr when messages were lost or their number cannot be known."""
+    from groundstation.recording.reader import MissionFileError, RepairError, inspect, repair_target
     from groundstation.recording.reader import repair as do_repair
 
     if not path.exists():
         raise CommandError(f"{path}: no such file")
     try:
+        target = repair_target(path, out)  # refused before the read, not after
         before = inspect(path)
         if before.complete:
             print(f"{before.summary()}: nothing to repair")
             return 0
-        report = do_repair(path)
-    except MissionFileError as exc:
+        report = do_repair(path, out)
+    except (MissionFileError, RepairError) as exc:
         raise CommandError(str(exc)) from None
-    print(f"repaired {path}: kept {report.messages} messages on {len(report.topics)} topics; "
-          f"stopped at: {report.error or 'end of file without a footer'}")
+    line = (f"repaired {path} -> {target}: kept {report.messages} messages on {len(report.topics)} topics, "
+            f"{report.describe_loss()}")
+    if report.truncated_at is not None:
+        line += f"; closed an unfinished tail at byte {report.truncated_at}"
+    if report.lost_anything:
+        raise CommandError(line)
+    print(line)
     return 0
 
 
