@@ -18,6 +18,8 @@ from waiting import until
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.loop import Agent
 from robot_agent.agent.simulated import SimulatedMirrax
+from robot_agent.model.tf_tree import fixed_transforms, joint_tree
+from robot_agent.model.urdf import build_urdf
 from robot_agent.wire import messages as m
 from robot_agent.wire.keys import nominal_rate_hz
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
@@ -100,6 +102,20 @@ def test_robot_description_is_latched(running, desc):
     urdf = client.get_latched("robot_description", timeout=5.0)
     root = ET.fromstring(urdf.data)
     assert {j.get("name") for j in root.findall("joint")} >= {"leg_1", "leg_2", "wheel_1", "pan", "tilt", "arm_lift"}
+
+
+def test_the_agent_latches_the_description_and_fixed_joints_as_messages(running, desc):
+    """A viewer that subscribes gets robot_description and tf_static as messages; get answers too."""
+    _agent, client, _rec = running
+    got: dict[str, object] = {}
+    for topic in ("robot_description", "tf_static"):
+        client.subscribe(topic, lambda msg, _raw, topic=topic: got.setdefault(topic, msg))
+    assert until(lambda: len(got) == 2, 5.0), sorted(got)
+    assert got["robot_description"].data == build_urdf(desc)
+    fixed = [(t.parent, t.child) for t in fixed_transforms(joint_tree(desc))]
+    assert [(t.header.frame_id, t.child_frame_id) for t in got["tf_static"].transforms] == fixed
+    latched = client.get_latched("tf_static", timeout=5.0)
+    assert [(t.header.frame_id, t.child_frame_id) for t in latched.transforms] == fixed
 
 
 def test_twist_moves_odom_forward_at_speed(running):

@@ -170,3 +170,6 @@ def test_rotation_by_size(desc, robot, tmp_path):
     assert all(r.complete for r in reports)
     assert sum(r.messages for r in reports) == rec.messages
     assert [r.metadata["mission"]["part"] for r in reports] == [str(i + 1) for i in range(len(reports))]
+    for p in rec.paths:  # each part opens with the latched topics, where a ROS 2 viewer looks for them
+        first = [msg.topic for _, msg in zip(range(2), read_messages(p), strict=False)]
+        assert first == ["/rec/robot_description", "/rec/tf_static"], p.name

@@ -376,14 +376,15 @@ def test_definitions_cover_dependencies_and_standard_types():
 def test_key_table(desc):
     t = keys.TOPICS
     assert list(t) == [
-        "odom", "joint_states", "tf", "scan_front", "scan_top", "gamma", "status",
+        "odom", "joint_states", "tf", "tf_static", "scan_front", "scan_top", "gamma", "status",
         "robot_description", "cmd_vel", "cmd_legs", "cmd_arm", "estop", "cmd_scan", "cmd_mode", "cmd_goal",
     ]  # fmt: skip
     assert (t["odom"].msgtype, t["odom"].rate_hz, t["odom"].from_robot) == ("nav_msgs/msg/Odometry", 50.0, True)
     rates = [keys.nominal_rate_hz(name, desc) for name in ("scan_front", "scan_top", "gamma", "status")]
     assert rates == [10.0, 40.0, 10.0, 5.0]  # SPEC section 7; the sensors' from the description
     assert t["scan_front"].rate_hz == 0.0 and t["scan_front"].sensor == "lidar_front"  # the number is kept once
-    assert t["robot_description"].latched and not any(x.latched for x in t.values() if x.name != "robot_description")
+    assert [x.name for x in t.values() if x.latched] == ["tf_static", "robot_description"]
+    assert t["tf_static"].msgtype == t["tf"].msgtype == "tf2_msgs/msg/TFMessage" and t["tf_static"].from_robot
     assert t["cmd_vel"].direction is keys.Direction.OPERATOR_TO_ROBOT and t["cmd_vel"].rate_hz == 20.0
     assert t["cmd_legs"].msgtype == t["cmd_arm"].msgtype == "sensor_msgs/msg/JointState"
     assert t["cmd_scan"].msgtype == m.SCAN_COMMAND and t["cmd_mode"].msgtype == m.MODE_COMMAND

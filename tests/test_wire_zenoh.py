@@ -285,6 +285,25 @@ def test_latched_robot_description(pair):
         robot.declare_latched("status", StatusReport(0.0, "idle").to_msg())
 
 
+def test_latched_value_is_published_when_subscribers_appear(pair, ns, endpoint):
+    """As ROS 2's transient-local: a subscriber that was there at the declaration, and the first one
+    after a time with none, each get the value as a message, not only by ``get``."""
+    robot, operator, _ = pair
+    early: list[str] = []
+    operator.subscribe("robot_description", lambda msg, _raw: early.append(msg.data))
+    assert _wait(lambda: robot.wait_matched("robot_description", 0.1))
+    robot.declare_latched("robot_description", m.string_msg("<robot name='a'/>"))
+    assert _wait(lambda: early == ["<robot name='a'/>"]), early
+    late = Bus.open(ZenohOptions(connect=[endpoint]), ns)
+    try:
+        got: list[str] = []
+        late.subscribe("tf_static", lambda msg, _raw: got.append(msg.transforms[0].child_frame_id))
+        robot.declare_latched("tf_static", m.tf_message([m.transform_stamped(0.0, "pan_tilt", "gamma")]))
+        assert _wait(lambda: got == ["gamma"]), got
+    finally:
+        late.close()
+
+
 def test_get_latched_without_answer_is_none(pair):
     _, operator, _ = pair
     t0 = time.monotonic()

@@ -4,6 +4,9 @@ Files open in the ROS 2 tooling: profile ``ros2``, one ``ros2msg`` schema per me
 definition text with its dependencies), ``cdr`` message encoding, zstd chunks, topics named
 ``/<ns>/<topic>``. Mission metadata goes in a ``mission`` metadata record at the start and a
 ``mission_end`` record at the end; the URDF and the robot description travel as attachments.
+Each file, rotated parts too, then opens with the latched topics as messages, where ROS 2 viewers
+look for them: ``robot_description`` (the mission's URDF) and ``tf_static`` (its fixed joints),
+on channels whose ``offered_qos_profiles`` say transient-local as rosbag2 writes it.
 
 Crash safety: the open chunk is closed, written and fsynced at least every ``flush_interval_s``
 (1 s), so a writer killed at any moment leaves a file readable up to its last complete chunk;
@@ -29,6 +32,8 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from robot_agent.model.tf_tree import fixed_transforms, joint_tree_from_urdf
+from robot_agent.wire import messages as m
 from robot_agent.wire.keys import TOPICS
 from robot_agent.wire.messages import msg_definition
 
@@ -80,10 +85,40 @@ def ros_topic(ns: str, topic: str) -> str:
     return f"/{ns}/{topic}"
 
 
+def offered_qos_profiles(latched: bool) -> str:
+    """rosbag2's channel metadata, its format version 9 (what it assumes of a file without its own
+    metadata record): one reliable publisher; transient-local keeping the last message for a
+    latched topic (robot_state_publisher's offer), volatile otherwise. Durations 0: unspecified."""
+    durability, depth = ("transient_local", 1) if latched else ("volatile", 10)
+    unspecified = "\n    sec: 0\n    nsec: 0"
+    return (f"- history: keep_last\n  depth: {depth}\n  reliability: reliable\n  durability: {durability}\n"
+            f"  deadline:{unspecified}\n  lifespan:{unspecified}\n  liveliness: automatic\n"
+            f"  liveliness_lease_duration:{unspecified}\n  avoid_ros_namespace_conventions: false\n")
+
+
+def latched_messages(urdf: str, stamp_ns: int) -> list[tuple[str, bytes]]:
+    """(topic, CDR) of robot_description and tf_static from the mission's URDF; none without one."""
+    if not urdf:
+        return []
+    out = [("robot_description", m.encode(m.string_msg(urdf)))]
+    try:
+        joints = fixed_transforms(joint_tree_from_urdf(urdf))
+    except ValueError as exc:  # the URDF still goes in; a viewer says what it cannot read
+        log.warning("no tf_static from the mission's URDF: %s", exc)
+        return out
+    stamp = stamp_ns / 1e9
+    out.append(("tf_static", m.encode(m.tf_message(
+        m.transform_stamped(stamp, j.parent, j.child, j.translation, m.quaternion(*j.rotation_xyzw))
+        for j in joints))))
+    return out
+
+
 class _File:
     """One open MCAP file of a mission."""
 
-    def __init__(self, path: Path, meta: MissionMetadata, part: int) -> None:
+    def __init__(self, path: Path, meta: MissionMetadata, part: int, heard: dict[str, bytes] | None = None) -> None:
+        """``heard``: the newest payload of each latched topic the robot sent, which a new part
+        opens with in place of the mission's own (a recording begun before the robot had none)."""
         self.path = path
         self.stream = path.open("wb")
         self.writer = Writer(self.stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
@@ -98,6 +133,10 @@ class _File:
                                   ("mirrax.toml", "application/toml", meta.description_toml)):
             if text:
                 self.writer.add_attachment(now, now, name, media, text.encode())
+        for topic, payload in {**dict(latched_messages(meta.robot_description, now)), **(heard or {})}.items():
+            self.writer.add_message(self.channel(meta.namespace, topic, TOPICS[topic].msgtype), now, payload, now,
+                                    sequence=self.messages)
+            self.messages += 1
         self.writer.flush()
 
     def channel(self, ns: str, topic: str, msgtype: str) -> int:
@@ -108,7 +147,8 @@ class _File:
             if sid is None:
                 sid = self.writer.register_schema(msgtype, SCHEMA_ENCODING, msg_definition(msgtype).encode())
                 self.schemas[msgtype] = sid
-            cid = self.writer.register_channel(key, MESSAGE_ENCODING, sid)
+            metadata = {"offered_qos_profiles": offered_qos_profiles(TOPICS[topic].latched)}
+            cid = self.writer.register_channel(key, MESSAGE_ENCODING, sid, metadata)
             self.channels[key] = cid
         return cid
 
@@ -195,6 +235,7 @@ class MissionRecorder:
         self._closed_bytes = 0  # of the parts already closed
         self._last_flush = time.monotonic()
         self._recent: deque[tuple[float, int]] = deque(maxlen=16)  # (monotonic, messages) at flushes
+        self._heard_latched: dict[str, bytes] = {}  # the robot's newest robot_description, tf_static
         self._file = self._open()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mirrax-record-flush", daemon=True)
@@ -210,10 +251,11 @@ class MissionRecorder:
         if path.exists() and path != self._single:  # two missions begun in the same second
             raise RecordingError(f"{path}: exists; a mission is never overwritten")
         try:
-            f = _File(path, self.meta, self._part)
+            f = _File(path, self.meta, self._part, self._heard_latched)
         except OSError as exc:
             raise RecordingError(_reason(path, exc)) from None
         self.paths.append(path)
+        self.messages += f.messages  # its latched topics
         log.info("recording to %s", path)
         return f
 
@@ -246,6 +288,8 @@ class MissionRecorder:
                 return
             f.messages += 1
             self.messages += 1
+            if t.latched:
+                self._heard_latched[topic] = payload
 
     def _fail(self, exc: OSError) -> None:
         """Writing failed (disk full, a removed drive): stop writing, keep what is on disk, say why."""

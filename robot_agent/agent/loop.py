@@ -143,10 +143,11 @@ class Agent:
     # -- wiring ---------------------------------------------------------------------------------
 
     def connect(self) -> None:
-        """Declare the latched description and subscribe to every command key."""
+        """Declare the latched description and fixed joints, and subscribe to every command key."""
         if self.wire is None:
             return
         self.wire.declare_latched("robot_description", m.string_msg(self.urdf))
+        self.wire.declare_latched("tf_static", telemetry.static_tf_message(self.desc, self.clock.now()))
         self.inbox.connect(self.wire)
 
     def submit(self, topic: str, msg: Any) -> None:

@@ -2,14 +2,22 @@
 sensors' readings, turned into messages here and nowhere else.
 
 Frames (SPEC 1 and 7): odom -> base_link is the published pose x = [p_x, p_y, theta, phi_1,
-phi_2] (base_link at wheel-centre height); base_link -> each sensor frame follows from the joint
-positions (robot_agent.model.frames). A reading is placed with the published pose, the map's
-frame, never with a simulator's hidden truth. Units: m, rad, rad/s; stamps in s, robot clock.
+phi_2] (base_link at wheel-centre height); below it the URDF's tree as robot_state_publisher
+gives it (robot_agent.model.tf_tree): every moving joint on ``tf`` with the joint states, every
+fixed joint once on the latched ``tf_static``, so each link has one parent and hangs from odom.
+A reading is placed with the published pose, the map's frame, never with a simulator's hidden
+truth. Units: m, rad, rad/s; stamps in s, robot clock.
+
+Stamps: one clock per message source, and the agent is one source. Every header it publishes is
+on its clock (a tick's time; ``clock.now()`` for a status sent at once on a refusal; a sensor
+driver maps its device's time to it) and strictly increases per topic: a stamp not after its
+topic's last is moved 1 us past it (robot_agent.agent.status.TopicStamps), so a log's time order
+is its row order. The odom, joint_states and tf of one sample share its stamp.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -18,6 +26,14 @@ from robot_agent.agent.robot import JOINT_NAMES
 from robot_agent.description import RobotDescription
 from robot_agent.model import frames
 from robot_agent.model.detector import GammaReading
+from robot_agent.model.tf_tree import (
+    ODOM_FRAME,
+    ROOT_LINK,
+    LinkTransform,
+    fixed_transforms,
+    joint_tree,
+    moving_transforms,
+)
 from robot_agent.sensors import LidarScan, Reading
 from robot_agent.wire import messages as m
 
@@ -34,17 +50,25 @@ def state_messages(
     """(topic, message) of odom, joint_states and tf at ``now``: pose x, body twist (vx, vy, wz),
     and every joint's position and velocity (``velocities`` in JOINT_NAMES order)."""
     positions = [*wheel_angles, joints.leg_1, joints.leg_2, joints.arm_lift, joints.pan, joints.tilt]
-    base = m.transform_stamped(now, "odom", "base_link", (x[0], x[1], desc.geometry.wheel_radius),
+    base = m.transform_stamped(now, ODOM_FRAME, ROOT_LINK, (x[0], x[1], desc.geometry.wheel_radius),
                                m.quaternion_from_yaw(x[2]))
-    tfs = [base]
-    for name, t in frames.sensor_frames_in_base(desc, joints).items():
-        q = frames.quaternion_xyzw(t[:3, :3])
-        tfs.append(m.transform_stamped(now, "base_link", name, tuple(t[:3, 3]), m.quaternion(*q)))
+    moving = moving_transforms(joint_tree(desc), dict(zip(JOINT_NAMES, positions, strict=True)))
     return [
         ("odom", m.odometry(now, x[0], x[1], x[2], *twist)),
         ("joint_states", m.joint_state(JOINT_NAMES, positions, velocities, stamp_s=now)),
-        ("tf", m.tf_message(tfs)),
+        ("tf", m.tf_message([base, *transform_messages(now, moving)])),
     ]
+
+
+def transform_messages(now: float, transforms: Iterable[LinkTransform]) -> list[Any]:
+    """geometry_msgs/TransformStamped of each joint's transform, stamped ``now``."""
+    return [m.transform_stamped(now, t.parent, t.child, t.translation, m.quaternion(*t.rotation_xyzw))
+            for t in transforms]
+
+
+def static_tf_message(desc: RobotDescription, now: float) -> Any:
+    """``tf_static``: every fixed joint of the URDF (the agent's latched value)."""
+    return m.tf_message(transform_messages(now, fixed_transforms(joint_tree(desc))))
 
 
 def reading_message(desc: RobotDescription, frame: str, reading: Reading, x: np.ndarray,

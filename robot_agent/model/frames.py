@@ -1,7 +1,9 @@
 """Rigid frames of MIRRAX in 3D: links, sensor mounts and the odom -> base_link transform.
 
-Pure numpy, no I/O. The URDF (robot_agent/model/urdf.py), the simulated sensors and the agent's
-tf all use these functions, so the drawing, the simulation and the published frames agree.
+Pure numpy, no I/O. The simulated sensors and the readings' poses use these functions; the URDF
+and the agent's tf and tf_static (robot_agent/model/tf_tree.py) give the same frames joint by
+joint (tests/test_frames_urdf.py, tests/test_tf_tree.py), so the drawing, the simulation and the
+published frames agree.
 
 Conventions: base_link is F_b at the body tube's centre, r_w above the floor (the legs and wheel
 axles are at wheel-centre height). The arm lever rises from +x (lowered, 0) towards +z; a
@@ -121,7 +123,7 @@ def gamma_in_base(desc: RobotDescription, arm_lift: float, pan: float, tilt: flo
 
 
 def sensor_frames_in_base(desc: RobotDescription, j: JointPositions) -> dict[str, np.ndarray]:
-    """The frames the agent publishes on tf (base_link -> each)."""
+    """base_link -> each sensor's frame (on tf and tf_static as the URDF's chain of joints)."""
     return {
         "lidar_front": front_lidar_in_base(desc, j.leg_2),
         "pan_tilt": pan_tilt_in_base(desc, j.arm_lift, j.pan, j.tilt),

@@ -3,8 +3,9 @@
 Keys are ``<ns>/<topic>``; the namespace (default ``mirrax``) names one robot. Each topic has
 one ROS 2 message type, a direction, and a nominal rate (0 = on demand); a sensor's topic takes
 its rate from the sensor in the robot description (:func:`nominal_rate_hz`), so the number is
-kept once. ``robot_description`` is latched: the robot answers ``get`` on it with the latest
-value (a Zenoh queryable).
+kept once. ``robot_description`` and ``tf_static`` are latched: the robot answers ``get`` on
+them with the latest value (a Zenoh queryable) and publishes it whenever the key gains subscribers
+after having none (Zenoh's matching status; ROS 2 calls the pair transient-local durability).
 
 >>> key("mirrax", "odom")
 'mirrax/odom'
@@ -57,7 +58,8 @@ _TABLE: tuple[Topic, ...] = (
         50.0,
         note="wheel_1..4, leg_1, leg_2, arm_lift, pan, tilt",
     ),
-    Topic("tf", "tf2_msgs/msg/TFMessage", ROBOT, 50.0, note="odom->base_link, base_link->sensor frames"),
+    Topic("tf", "tf2_msgs/msg/TFMessage", ROBOT, 50.0, note="odom->base_link and every moving joint of the URDF"),
+    Topic("tf_static", "tf2_msgs/msg/TFMessage", ROBOT, 0.0, latched=True, note="every fixed joint of the URDF"),
     Topic("scan_front", "sensor_msgs/msg/LaserScan", ROBOT, sensor="lidar_front"),
     Topic("scan_top", "sensor_msgs/msg/LaserScan", ROBOT, sensor="lidar_top"),
     Topic("gamma", "mirrax_msgs/msg/GammaCounts", ROBOT, sensor="gamma"),

@@ -47,7 +47,7 @@ from typing import Any, Literal
 import zenoh
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
-from .keys import DEFAULT_NAMESPACE, Direction, Topic, validate_namespace
+from .keys import DEFAULT_NAMESPACE, TOPICS, Direction, Topic, validate_namespace
 from .keys import topic as lookup_topic
 from .messages import WireError, decode, encode, msgtype_of
 
@@ -321,7 +321,9 @@ def decode_sample(t: Topic, payload: bytes, encoding: Any) -> Any:
 
 
 class Latched:
-    """The latest value of a latched topic, answered to every ``get`` on its key."""
+    """The latest value of a latched topic, answered to every ``get`` on its key and published
+    whenever the key gains subscribers after having none (Zenoh's matching status changes only
+    then: a subscriber that joins others already listening gets the value by ``get``)."""
 
     def __init__(self, bus: Bus, topic: Topic, msg: Any) -> None:
         self._bus = bus
@@ -330,6 +332,7 @@ class Latched:
         self._payload = b""
         self._set(msg)
         self._queryable: Any = None
+        self._matching: Any = None
 
     def _set(self, msg: Any) -> bytes:
         payload = self._bus._encode_for(self.topic, msg)
@@ -350,13 +353,24 @@ class Latched:
         except Exception as exc:  # never raise in zenoh's thread
             self._bus._report(self.topic.name, exc, None)
 
+    def _on_matching(self, status: Any) -> None:
+        if not status.matching or self._bus.closed:
+            return
+        try:
+            with self._lock:
+                payload = self._payload
+            self._bus._put(self.topic, payload)
+        except Exception as exc:  # never raise in zenoh's thread
+            self._bus._report(self.topic.name, exc, None)
+
     def undeclare(self) -> None:
-        if self._queryable is not None:
-            try:
-                self._queryable.undeclare()
-            except zenoh.ZError:
-                pass
-            self._queryable = None
+        for entity in (self._matching, self._queryable):
+            if entity is not None:
+                try:
+                    entity.undeclare()
+                except zenoh.ZError:
+                    pass
+        self._matching = self._queryable = None
 
 
 class Bus:
@@ -521,18 +535,22 @@ class Bus:
         return box
 
     def declare_latched(self, topic: str, msg: Any) -> Latched:
-        """Answer every ``get`` on ``topic`` with the latest value (first ``msg``); publishing on
-        the topic through this bus, or :meth:`Latched.update`, replaces it."""
+        """Answer every ``get`` on ``topic`` with the latest value (first ``msg``) and publish it
+        when subscribers appear (:class:`Latched`); publishing on the topic through this bus, or
+        :meth:`Latched.update`, replaces it."""
         self._check_open()
         t = lookup_topic(topic)
         if not t.latched:
-            raise WireError(f"topic '{topic}' is not latched (latched: robot_description)")
+            names = ", ".join(x.name for x in TOPICS.values() if x.latched)
+            raise WireError(f"topic '{topic}' is not latched (latched: {names})")
         if topic in self._latched:
             raise WireError(f"topic '{topic}' is already declared latched on this bus")
         latched = Latched(self, t, msg)
         latched._queryable = self.session.declare_queryable(self.key(topic), latched._answer, complete=True)
         with self._lock:
             self._latched[topic] = latched
+        # zenoh reports the current status at once: published now if someone already listens
+        latched._matching = self._publisher(t).declare_matching_listener(latched._on_matching)
         return latched
 
     def get_latched(self, topic: str, timeout: float = 2.0) -> Any | None:
