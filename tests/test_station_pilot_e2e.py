@@ -183,10 +183,13 @@ def test_gui_values_beyond_their_ranges_are_clamped_by_the_station(pilot, robot,
         try:
             wait_driving(robot, demo, f"the robot to move with {what} clamped", above=0.01, timeout=20)
             seen = []
-            for _ in range(8):
+
+            def up_to_speed(what=what, limit=limit, seen=seen) -> bool:  # watched until well under way
                 vx, vy, wz = odom_twist(robot)
                 seen.append(abs(wz) if what == "yaw rate" else math.hypot(vx, vy))
-                time.sleep(0.05)
+                return len(seen) >= 8 and max(seen) > limit * 0.5
+
+            until(up_to_speed, 15.0, step=0.05)
         finally:
             if checkbox.is_checked():
                 checkbox.click()
