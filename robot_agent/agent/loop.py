@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from robot_agent.agent import commands, telemetry
+from robot_agent.agent import commands, status, telemetry
 from robot_agent.agent.assist import FRONT_SCAN, AssistHook
 from robot_agent.agent.clock import Clock, Periodic, SimClock
 from robot_agent.agent.commands import Outcome, Refused
@@ -135,6 +135,7 @@ class Agent:
         self._state_due = Periodic(TOPICS["odom"].rate_hz, now)
         self._status_due = Periodic(TOPICS["status"].rate_hz, now)
         self._replies = TokenBucket(IMMEDIATE_STATUS_PER_S, now)
+        self._stamps = status.TopicStamps()  # each topic's stamps strictly increase (telemetry's doc)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.urdf = build_urdf(desc)
@@ -513,7 +514,7 @@ class Agent:
         now = self.clock.now()
         if self.wire is not None and self._replies.take(now):
             log.info("%s %s", command, outcome.text)
-            self.wire.publish("status", self.status_message(now, self.supervisor.mode))
+            self.wire.publish("status", self.status_message(self._stamps.next("status", now), self.supervisor.mode))
         else:
             self._status_now = True
 
@@ -544,13 +545,14 @@ class Agent:
             if self.robot.arm_lift is not None:
                 velocities[ARM_LIFT_INDEX] = self.robot.arm_lift.velocity
             twist = self.odometry.body_twist()
-            for topic, msg in telemetry.state_messages(self.desc, now, self.x, twist, j, self._wheel_angles,
+            stamp = self._stamps.next("state", now)  # odom, joint_states and tf: one sample, one stamp
+            for topic, msg in telemetry.state_messages(self.desc, stamp, self.x, twist, j, self._wheel_angles,
                                                        velocities):
                 self.wire.publish(topic, msg)
         self._poll_sensors(now, j)
         if status_due:
             self._status_now = self._status_urgent = False
-            self.wire.publish("status", self.status_message(now, mode))
+            self.wire.publish("status", self.status_message(self._stamps.next("status", now), mode))
 
     def _poll_sensors(self, now: float, j: frames.JointPositions, only: str | None = None) -> None:
         """The sensors' readings out on the wire (if any), the front scans to a running assist."""
@@ -558,6 +560,7 @@ class Agent:
             if only is not None and sensor.topic != only:
                 continue
             for reading in sensor.poll(now, j):
+                reading = self._stamps.restamp(sensor.topic, reading)
                 if sensor.topic == FRONT_SCAN and self.assist.active:
                     self.assist.scan(now, reading, self.x, j)  # type: ignore[arg-type]
                 if self.wire is not None:

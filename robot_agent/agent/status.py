@@ -1,12 +1,13 @@
 """The parts of the agent's status (mirrax_msgs/RobotStatus, robot_agent.wire.status) that need
-keeping between ticks: recent fault events, the geometry figures of the legs' configuration, and
-the loop's own rate and lateness. Pure bookkeeping: no I/O.
+keeping between ticks: recent fault events, the geometry figures of the legs' configuration, the
+loop's own rate and lateness, and the last stamp sent on each topic. Pure bookkeeping: no I/O.
 
 Units: s (loop time), Hz, ms for lateness; m for margins and widths; rad for leg angles.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Mapping
@@ -17,6 +18,7 @@ from robot_agent.description import RobotDescription
 from robot_agent.model import geometry
 from robot_agent.model.controllability import gsi_by_set
 from robot_agent.model.kinematics import KinematicParams
+from robot_agent.sensors import Reading
 from robot_agent.servos.bus import ServoState
 from robot_agent.wire.status import ServoReport
 
@@ -25,6 +27,32 @@ FAULT_SHOWN_S = 5.0
 FAULTS_KEPT = 20
 # Status geometry (GSI, footprint, margin) is recomputed when a leg moved this much (rad).
 GEOMETRY_REFRESH = math.radians(0.5)
+# A stamp no later than its topic's last is moved this far past it (s): 1 us is several float64
+# steps at epoch times (2.4e-7 s), so it survives the nanosecond header stamp.
+STAMP_STEP_S = 1e-6
+
+
+class TopicStamps:
+    """Header stamps strictly increasing per topic, on the agent's one clock (the rule:
+    robot_agent.agent.telemetry's module doc)."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+
+    def next(self, topic: str, t: float) -> float:
+        """``t``, or STAMP_STEP_S past the last stamp of ``topic`` if ``t`` is not later than that
+        (a non-finite ``t`` is passed on: the message refuses it)."""
+        last = self._last.get(topic)
+        if last is not None and t < last + STAMP_STEP_S:
+            t = last + STAMP_STEP_S
+        if math.isfinite(t):
+            self._last[topic] = t
+        return t
+
+    def restamp(self, topic: str, reading: Reading) -> Reading:
+        """The reading, with its stamp moved on as :meth:`next` says (the same object if it need not)."""
+        t = self.next(topic, reading.stamp)
+        return reading if t == reading.stamp else dataclasses.replace(reading, stamp=t)
 
 
 class FaultEvents:
