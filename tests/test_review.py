@@ -120,7 +120,7 @@ def test_pose_at_t_is_the_recorded_odom(desc, mission, odom):
 
 def test_seek_back_then_forward_gives_the_straight_map(desc, mission):
     straight = MissionReplay(mission, desc, progress=None)
-    jumpy = MissionReplay(mission, desc, progress=None, keyframe_s=0.5)  # rebuilds start from snapshots
+    jumpy = MissionReplay(mission, desc, progress=None, snapshot_s=0.5)  # rebuilds start from snapshots
     try:
         t = 0.8 * straight.duration
         straight.seek(t)
@@ -129,10 +129,10 @@ def test_seek_back_then_forward_gives_the_straight_map(desc, mission):
         jumpy.seek(straight.duration)
         gen = jumpy.map_generation
         jumpy.seek(0.3 * t)  # back: rebuilt
-        assert jumpy._keyframes  # noqa: SLF001
+        assert jumpy.snapshots.snapshots
         assert jumpy.map_generation == gen + 1
         assert jumpy.map_view.stats.voxels < n
-        for step in (0.5, 0.7, 1.0):  # forward in steps: fed on
+        for step in (0.5, 0.7, 0.85, 1.0):  # forward in steps shorter than FEED_ON_S: fed on
             jumpy.seek(step * t)
         assert jumpy.map_generation == gen + 1
         jumpy.seek(0.75 * t)
