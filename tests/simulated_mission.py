@@ -7,8 +7,10 @@ deployment's pattern: stop, sweep the pan unit, drive on, sweep again.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +21,7 @@ from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.description import DEFAULT_DESCRIPTION, RobotDescription
 from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
+from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
 OnMessage = Callable[[str, Any], None]
 
@@ -73,3 +76,20 @@ def record_simulated_mission(desc: RobotDescription, path: Path, seconds: float,
     finally:
         recorder.close()
     return recorder, agent
+
+
+@contextlib.contextmanager
+def agent_on_loopback(desc: RobotDescription, namespace: str) -> Iterator[tuple[Agent, Bus, str]]:
+    """A simulated agent publishing in real time on a free loopback port, for as long as the block
+    runs: (the agent, its own bus, the endpoint to connect to)."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    clock = SimClock(start=time.time(), time_scale=1.0)
+    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
+    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), namespace)
+    agent = Agent(desc, sim.robot, clock, wire=wire)
+    agent.start()
+    try:
+        yield agent, wire, endpoint
+    finally:
+        agent.stop()
+        wire.close()

@@ -12,19 +12,16 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader as RosbagsReader
+from simulated_mission import agent_on_loopback
 from waiting import until
 
 from groundstation.recording.live import NamespaceRecorder
 from groundstation.recording.reader import MissionFileError, inspect, read_messages
 from groundstation.recording.writer import MissionMetadata, MissionRecorder
-from robot_agent.agent.clock import SimClock
-from robot_agent.agent.loop import Agent
-from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.model.urdf import build_urdf
-from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
 from robot_agent.wire.keys import nominal_rate_hz
-from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+from robot_agent.wire.session import Bus, ZenohOptions
 
 pytestmark = pytest.mark.timeout(90)
 MIRRAX = str(Path(sys.executable).with_name("mirrax"))
@@ -34,15 +31,8 @@ TELEMETRY = ("odom", "joint_states", "tf", "scan_front", "scan_top", "gamma", "s
 @pytest.fixture
 def robot(desc):
     """A simulated agent publishing in real time on a free loopback port."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    clock = SimClock(start=time.time(), time_scale=1.0)
-    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
-    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), "rec")
-    agent = Agent(desc, sim.robot, clock, wire=wire)
-    agent.start()
-    yield agent, endpoint
-    agent.stop()
-    wire.close()
+    with agent_on_loopback(desc, "rec") as (agent, _wire, endpoint):
+        yield agent, endpoint
 
 
 def record_for(desc, endpoint: str, path: Path, seconds: float, **kw) -> MissionRecorder:

@@ -18,16 +18,13 @@ from pathlib import Path
 
 import pytest
 from e2e import ROOT, mirrax_serving
+from simulated_mission import agent_on_loopback
 from waiting import until
 
 from groundstation.recording.reader import read_messages
 from groundstation.recording.writer import MissionMetadata, MissionRecorder, RecordingError, RecordingHealth
 from groundstation.status_text import recording_text, status_html
-from robot_agent.agent.clock import SimClock
-from robot_agent.agent.loop import Agent
-from robot_agent.agent.simulated import SimulatedMirrax
-from robot_agent.sim.world import load_world
-from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+from robot_agent.wire.session import free_tcp_port
 
 pytestmark = pytest.mark.timeout(120)
 NO_SPACE = os.strerror(28)  # ENOSPC: "No space left on device"
@@ -132,15 +129,8 @@ def test_the_station_shows_a_stopped_recording_as_text():
 
 @pytest.fixture
 def robot_endpoint(desc):
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    clock = SimClock(start=time.time(), time_scale=1.0)
-    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
-    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), "rec")
-    agent = Agent(desc, sim.robot, clock, wire=wire)
-    agent.start()
-    yield endpoint
-    agent.stop()
-    wire.close()
+    with agent_on_loopback(desc, "rec") as (_agent, _wire, endpoint):
+        yield endpoint
 
 
 def test_mirrax_record_on_a_full_disk_stops_with_one_line(robot_endpoint, tmp_path):

@@ -13,16 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from simulated_mission import agent_on_loopback
 
 from groundstation.recording.live import NamespaceRecorder
 from groundstation.recording.reader import read_messages
 from groundstation.recording.writer import MissionMetadata, MissionRecorder
 from groundstation.review import MissionReplay, ReviewError, open_replay
-from robot_agent.agent.clock import SimClock
-from robot_agent.agent.loop import Agent
-from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.model.urdf import build_urdf
-from robot_agent.sim.world import load_world
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
@@ -35,13 +32,7 @@ NS = "rev"
 def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2, inject=None) -> Path:
     """A simulated agent on a free loopback port, driven forward with cmd_vel while recorded;
     ``inject(wire)``, if given, is called at every step with the agent's own bus."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    clock = SimClock(start=time.time(), time_scale=1.0)
-    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
-    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), NS)
-    agent = Agent(desc, sim.robot, clock, wire=wire)
-    agent.start()
-    try:
+    with agent_on_loopback(desc, NS) as (_agent, wire, endpoint):
         client = Bus.open(ZenohOptions.tool(connect=[endpoint]), NS)
         meta = MissionMetadata("MIRRAX", operator="test", site="cell", namespace=NS, robot_description=build_urdf(desc))
         rec = MissionRecorder(path, meta)
@@ -61,9 +52,6 @@ def record_mission(desc, path: Path, seconds: float = 3.0, vx: float = 0.2, inje
             live.close()
             rec.close()
             client.close()
-    finally:
-        agent.stop()
-        wire.close()
     return path
 
 

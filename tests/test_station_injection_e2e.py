@@ -13,14 +13,11 @@ from pathlib import Path
 import pytest
 import viser
 from e2e import CHROMIUM, CHROMIUM_ARGS, URL_LINE, mirrax_serving
+from simulated_mission import agent_on_loopback
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from robot_agent.agent.clock import SimClock
-from robot_agent.agent.loop import Agent
-from robot_agent.agent.simulated import SimulatedMirrax
-from robot_agent.sim.world import load_world
-from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+from robot_agent.wire.session import free_tcp_port
 from robot_agent.wire.status import ServoReport, StatusReport
 
 pytestmark = pytest.mark.timeout(180)
@@ -34,29 +31,24 @@ MARKDOWN = "| *x* [y](javascript:alert(1)) `z`"
 @pytest.fixture(scope="module")
 def robot_endpoint(desc):
     """A simulated agent, and beside its own statuses (5 Hz) markup-laden ones (20 Hz)."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    clock = SimClock(start=time.time(), time_scale=1.0)
-    sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
-    wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), NS)
-    agent = Agent(desc, sim.robot, clock, wire=wire)
-    agent.start()
-    stop = threading.Event()
+    with agent_on_loopback(desc, NS) as (_agent, wire, endpoint):
+        stop = threading.Event()
 
-    def inject() -> None:
-        seq = 1
-        while not stop.wait(0.05):
-            seq += 1
-            wire.publish("status", StatusReport(
-                stamp=time.time(), mode=XSS, last_command=XSS, last_outcome="refused: " + XSS, outcome_seq=seq,
-                faults=(XSS, MARKDOWN), servos=(ServoReport(name=XSS, id=1, fault=XSS),)).to_msg())
+        def inject() -> None:
+            seq = 1
+            while not stop.wait(0.05):
+                seq += 1
+                wire.publish("status", StatusReport(
+                    stamp=time.time(), mode=XSS, last_command=XSS, last_outcome="refused: " + XSS, outcome_seq=seq,
+                    faults=(XSS, MARKDOWN), servos=(ServoReport(name=XSS, id=1, fault=XSS),)).to_msg())
 
-    injector = threading.Thread(target=inject, daemon=True)
-    injector.start()
-    yield endpoint
-    stop.set()
-    injector.join(timeout=5)
-    agent.stop()
-    wire.close()
+        injector = threading.Thread(target=inject, daemon=True)
+        injector.start()
+        try:
+            yield endpoint
+        finally:
+            stop.set()
+            injector.join(timeout=5)
 
 
 @pytest.fixture(scope="module")
