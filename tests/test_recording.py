@@ -21,7 +21,7 @@ from groundstation.recording.writer import MissionMetadata, MissionRecorder
 from robot_agent.model.urdf import build_urdf
 from robot_agent.wire import messages as m
 from robot_agent.wire.keys import nominal_rate_hz
-from robot_agent.wire.session import Bus, ZenohOptions
+from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
 
 pytestmark = pytest.mark.timeout(90)
 MIRRAX = str(Path(sys.executable).with_name("mirrax"))
@@ -163,3 +163,34 @@ def test_rotation_by_size(desc, robot, tmp_path):
     for p in rec.paths:  # each part opens with the latched topics, where a ROS 2 viewer looks for them
         first = [msg.topic for _, msg in zip(range(2), read_messages(p), strict=False)]
         assert first == ["/rec/robot_description", "/rec/tf_static"], p.name
+
+
+def test_mirrax_record_keeps_recording_when_the_station_dies(desc, robot, tmp_path):
+    """The recorder is its own process: a station killed outright (SIGKILL) takes nothing with it."""
+    from e2e import mirrax_serving
+
+    _agent, endpoint = robot
+    path = tmp_path / "alone.mcap"
+    recorder = subprocess.Popen([MIRRAX, "record", "--out", str(path), "--ns", "rec", "--connect", endpoint],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with mirrax_serving("station", "--connect", endpoint, "--ns", "rec", "--port", str(free_tcp_port()),
+                            "--no-record") as station:
+            assert until(lambda: path.exists() and path.stat().st_size > 50_000, 60, step=0.1)
+            station.proc.kill()
+            station.proc.wait(timeout=10)
+            killed_ns = time.time_ns()
+        assert until(lambda: inspect(path).messages > 0 and max(
+            msg.log_time_ns for msg in read_messages(path)) > killed_ns + 2e9, 60, step=0.5), \
+            "the recorder stopped writing when the station died"
+        assert recorder.poll() is None
+        recorder.send_signal(signal.SIGTERM)
+        _, err = recorder.communicate(timeout=30)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.communicate()
+    assert recorder.returncode == 0, err[-2000:]
+    report = inspect(path)
+    assert report.complete
+    assert max(msg.log_time_ns for msg in read_messages(path)) > killed_ns + 2e9
