@@ -20,8 +20,8 @@ dead-time corrected counts / live time (counts/s).
   :meth:`~MissionMap.finish_estimate` split it for a caller that runs the slow middle elsewhere.
 
 The top LiDAR's points carry the gamma rate seen looking at them (the "gamma" colouring): the
-reading nearest the scan's stamp, for the points inside the collimator's cone. Copy a map with
-``copy.deepcopy`` (review keeps copies as keyframes).
+reading nearest the scan's stamp, for the points inside the collimator's cone. A map pickles
+whole (review keeps pickled snapshots to seek from: groundstation.review_index).
 """
 
 from __future__ import annotations
