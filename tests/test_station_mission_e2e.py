@@ -147,12 +147,22 @@ def test_stop_and_scan_inside_the_cell_sweeps_the_pan(pilot, robot):
     assert robot.speed() < 0.01, "the base moved during a stop and scan"
 
 
+def pan_at_rest(robot) -> bool:
+    """The pan unit has stopped (the sweep is over: until then the robot refuses to drive)."""
+    before = robot.leg("pan")
+    time.sleep(0.3)
+    return abs(robot.leg("pan") - before) < 0.1 * DEG
+
+
 def test_turned_round_with_the_keyboard_transit_port_brings_the_robot_back_out(pilot, robot, desc):
-    wait_until(lambda: abs(robot.leg("pan")) < 2 * DEG or robot.status.mode == "idle", 60, "the sweep to end")
+    wait_until(lambda: pan_at_rest(robot) and robot.status.mode == "idle", 60, "the sweep to end")
     pilot.keyboard.down("q")  # yaw left, held
     try:
         wait_until(lambda: abs(math.remainder(robot.pose()[2] - math.pi, math.tau)) < 8 * DEG, 60,
                    "the robot turned round (facing the port from inside)")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}: yaw {math.degrees(robot.pose()[2]):.1f} deg, mode {robot.status.mode}, "
+                             f"cmd_vel {robot.outcomes('cmd_vel')[-3:]}, faults {robot.status.faults}") from None
     finally:
         pilot.keyboard.up("q")
     wait_until(lambda: robot.speed() < 0.01, 5, "the robot to stop once Q is released")
