@@ -32,19 +32,13 @@ FLIPPED_BYTES = 16
 
 
 class RealTimeRecorder(writer.MissionRecorder):
-    """As a live recording at real speed: one clock (headerless messages at the latest stamped time) and
-    a chunk closed every second of mission time (the simulation runs faster than the wall clock the
-    writer's own flush follows)."""
+    """As a live recording at real speed: a chunk closed every second of mission time (the
+    simulation runs faster than the wall clock the writer's own flush follows)."""
 
-    latest_ns: int | None = None
     flushed_s: int | None = None
 
     def write(self, topic: str, payload: bytes, log_time_ns: int | None = None,
               publish_time_ns: int | None = None) -> None:
-        if log_time_ns is None:
-            log_time_ns = self.latest_ns
-        else:
-            self.latest_ns = log_time_ns
         if log_time_ns is not None and log_time_ns // 10**9 != self.flushed_s:
             if self.flushed_s is not None:
                 self.flush()

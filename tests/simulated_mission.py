@@ -33,12 +33,16 @@ class CaptureWire:
         self.recorder = recorder
         self.on_message = on_message
         self.published = 0
+        self.latest_ns: int | None = None  # the newest stamp published
 
     def publish(self, topic: str, msg: Any) -> None:
         self.published += 1
         if self.recorder is not None:
-            self.recorder.write(topic, m.encode(msg), int(m.header_stamp_s(msg) * 1e9) if hasattr(msg, "header")
-                                else None)
+            # One clock in the file, as a live recording's arrival times: a message without a
+            # header (tf) is logged at the newest stamp, not at the writer's wall clock.
+            if hasattr(msg, "header"):
+                self.latest_ns = int(m.header_stamp_s(msg) * 1e9)
+            self.recorder.write(topic, m.encode(msg), self.latest_ns)
         if self.on_message is not None:
             self.on_message(topic, msg)
 

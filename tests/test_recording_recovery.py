@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-import simulated_mission
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
@@ -39,22 +38,6 @@ pytestmark = pytest.mark.timeout(240)
 SECONDS = 15.0
 CHUNK_BYTES = 100_000  # uncompressed: about 50 chunks in the mission
 Kept = dict[int, tuple[str, int, bytes]]  # sequence -> (topic, log time, payload)
-
-
-class OneClockRecorder(writer.MissionRecorder):
-    """Messages without a stamp (tf) logged at the latest stamped log time instead of the wall clock, and
-    the simulated clock started at the wall clock's now (the writer logs the latched topics at it): one
-    clock in the file, as in a live recording (log time = arrival), so lost time ranges can be checked."""
-
-    latest_ns: int | None = None
-
-    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None,
-              publish_time_ns: int | None = None) -> None:
-        if log_time_ns is None:
-            log_time_ns = self.latest_ns
-        else:
-            self.latest_ns = log_time_ns
-        super().write(topic, payload, log_time_ns, publish_time_ns)
 
 
 @dataclass(frozen=True)
@@ -92,7 +75,6 @@ def mission(desc, tmp_path_factory) -> Mission:
     path = tmp_path_factory.mktemp("recovery") / "mission.mcap"
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(writer, "CHUNK_BYTES", CHUNK_BYTES)
-        mp.setattr(simulated_mission, "MissionRecorder", OneClockRecorder)
         record_simulated_mission(desc, path, SECONDS, start_time=time.time())
     data = path.read_bytes()
     with path.open("rb") as f:  # the mcap library's own view of the pristine file
