@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from browser_scene import WireTap, bytes_by_layer, decode_frames, map_mismatch  # noqa: E402  (the tests' helpers)
+from e2e import wait_until  # noqa: E402
 
 from groundstation.map_upload import MapStyle, UploadProgress, chunk_node_name, map_colours  # noqa: E402
 from groundstation.map_worker import SharedMap  # noqa: E402
@@ -94,16 +95,6 @@ class WholeChunkUploader:
         with self._lock:
             self.pending.clear()
             self.nodes.clear()
-
-
-def wait_until(pred, timeout: float, what: str, interval: float = 0.1):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        got = pred()
-        if got:
-            return got
-        time.sleep(interval)
-    raise SystemExit(f"bench: timed out after {timeout:.0f} s waiting for {what}")
 
 
 def main() -> int:
