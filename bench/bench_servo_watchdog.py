@@ -62,7 +62,7 @@ def kill_run(desc: RobotDescription, emu: BusEmulator) -> tuple[list[float], flo
          "--listen", endpoint, "--ns", ns],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
-    client = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns)
+    client = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns, wait_s=120.0)  # the agent starts meanwhile
     latest: dict[str, object] = {}
     client.subscribe("odom", lambda msg, _raw: latest.__setitem__("odom", msg))
     publishing = threading.Event()

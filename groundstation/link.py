@@ -31,7 +31,7 @@ from typing import Any
 
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
-from robot_agent.wire.session import Bus, ZenohOptions
+from robot_agent.wire.session import Bus, WaitCallback, ZenohOptions
 from robot_agent.wire.status import StatusReport
 
 log = logging.getLogger("mirrax.station.link")
@@ -108,8 +108,10 @@ class RobotLink:
 
     # -- lifecycle ------------------------------------------------------------------------------
 
-    def start(self) -> None:
-        self.bus = Bus.open(self.options, self.ns, on_error=self._on_error)
+    def start(self, *, wait_s: float = 0.0, on_wait: WaitCallback | None = None) -> None:
+        """Connect (waiting up to ``wait_s`` for the robot, as :func:`open_session` does) and
+        subscribe to its telemetry."""
+        self.bus = Bus.open(self.options, self.ns, on_error=self._on_error, wait_s=wait_s, on_wait=on_wait)
         m.encode(m.bool_msg(True))  # rosbags builds a type's encoder on first use: not on the first STOP
         for topic in TELEMETRY:
             self.bus.subscribe(topic, getattr(self, f"_on_{topic}"))

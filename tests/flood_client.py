@@ -111,7 +111,7 @@ def simulated_robot(log_path: Path) -> Iterator[Robot]:
             [sys.executable, "-m", "mirrax.cli", "agent", "--sim", "--listen", endpoint, "--ns", ns],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log,
         )
-    bus = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns)
+    bus = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns, wait_s=60.0)  # the agent starts meanwhile
     try:
         watcher = Watcher(bus)
         watcher.wait(lambda w: w.status is not None and len(w.odom) > 20, 60, "the agent's status and odom")

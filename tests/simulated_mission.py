@@ -83,10 +83,11 @@ def record_simulated_mission(desc: RobotDescription, path: Path, seconds: float,
 
 
 @contextlib.contextmanager
-def agent_on_loopback(desc: RobotDescription, namespace: str) -> Iterator[tuple[Agent, Bus, str]]:
-    """A simulated agent publishing in real time on a free loopback port, for as long as the block
-    runs: (the agent, its own bus, the endpoint to connect to)."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+def agent_on_loopback(desc: RobotDescription, namespace: str, endpoint: str | None = None
+                      ) -> Iterator[tuple[Agent, Bus, str]]:
+    """A simulated agent publishing in real time on ``endpoint`` (default a free loopback port),
+    for as long as the block runs: (the agent, its own bus, the endpoint to connect to)."""
+    endpoint = endpoint or f"tcp/127.0.0.1:{free_tcp_port()}"
     clock = SimClock(start=time.time(), time_scale=1.0)
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now)
     wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), namespace)

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from waiting import until
 
-from robot_agent.wire.session import Bus, ZenohOptions, free_tcp_port
+from robot_agent.wire.session import Bus, SessionError, ZenohOptions, free_tcp_port
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -53,7 +53,10 @@ class Demo:
         assert b"agent" in cmdline and b"--sim" in cmdline, cmdline
 
     def robot_answers(self) -> bool:
-        bus = Bus.open(ZenohOptions.tool(connect=[f"tcp/127.0.0.1:{self.zenoh_port}"]), "mirrax")
+        try:  # a client cannot open where nobody listens
+            bus = Bus.open(ZenohOptions.tool(connect=[f"tcp/127.0.0.1:{self.zenoh_port}"]), "mirrax")
+        except SessionError:
+            return False
         try:
             return bus.get_latched("robot_description", timeout=2.0) is not None
         finally:

@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -53,6 +55,26 @@ def record_for(desc, endpoint: str, path: Path, seconds: float, **kw) -> Mission
     return rec
 
 
+@contextmanager
+def mirrax_record(path: Path, endpoint: str) -> Iterator[subprocess.Popen]:
+    """``mirrax record`` in its own process, killed on the way out unless the block stopped it."""
+    proc = subprocess.Popen([MIRRAX, "record", "--out", str(path), "--ns", "rec", "--connect", endpoint],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def stop_recording(proc: subprocess.Popen) -> None:
+    """SIGTERM, as a service manager stops it: the recorder finishes its file and exits 0."""
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err[-2000:]
+
+
 def test_recorded_mission_opens_in_rosbags_and_mcap(desc, robot, tmp_path):
     _agent, endpoint = robot
     path = tmp_path / "mission.mcap"
@@ -92,9 +114,7 @@ def test_recorded_mission_opens_in_rosbags_and_mcap(desc, robot, tmp_path):
 def test_killed_recorder_is_readable_and_repairable(desc, robot, tmp_path):
     _agent, endpoint = robot
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([MIRRAX, "record", "--out", str(path), "--ns", "rec", "--connect", endpoint],
-                            stderr=subprocess.PIPE, text=True)
-    try:
+    with mirrax_record(path, endpoint) as proc:
         def recorded() -> bool:  # a few closed chunks on disk (the recorder may be slow to start)
             try:
                 return inspect(path).messages > 100
@@ -105,9 +125,6 @@ def test_killed_recorder_is_readable_and_repairable(desc, robot, tmp_path):
         killed_at = time.time_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     report = inspect(path)
     assert not report.complete and report.messages > 100
     last = max(msg.log_time_ns for msg in read_messages(path))
@@ -171,9 +188,7 @@ def test_mirrax_record_keeps_recording_when_the_station_dies(desc, robot, tmp_pa
 
     _agent, endpoint = robot
     path = tmp_path / "alone.mcap"
-    recorder = subprocess.Popen([MIRRAX, "record", "--out", str(path), "--ns", "rec", "--connect", endpoint],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with mirrax_record(path, endpoint) as recorder:
         with mirrax_serving("station", "--connect", endpoint, "--ns", "rec", "--port", str(free_tcp_port()),
                             "--no-record") as station:
             assert until(lambda: path.exists() and path.stat().st_size > 50_000, 60, step=0.1)
@@ -184,13 +199,49 @@ def test_mirrax_record_keeps_recording_when_the_station_dies(desc, robot, tmp_pa
             msg.log_time_ns for msg in read_messages(path)) > killed_ns + 2e9, 60, step=0.5), \
             "the recorder stopped writing when the station died"
         assert recorder.poll() is None
-        recorder.send_signal(signal.SIGTERM)
-        _, err = recorder.communicate(timeout=30)
-    finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.communicate()
-    assert recorder.returncode == 0, err[-2000:]
+        stop_recording(recorder)
     report = inspect(path)
     assert report.complete
     assert max(msg.log_time_ns for msg in read_messages(path)) > killed_ns + 2e9
+
+
+def test_a_second_clients_commands_reach_the_robot_and_the_file(desc, robot, tmp_path):
+    """One bus: the recorder (its own process) hears what another client sends the robot, as a
+    second station or a ROS bridge would send it, every message of it."""
+    agent, endpoint = robot
+    wire = agent.wire
+    at_robot: list[float] = []
+    wire.subscribe("cmd_vel", lambda msg, _raw: at_robot.append(msg.angular.z))
+    path = tmp_path / "bridged.mcap"
+    bridge = Bus.open(ZenohOptions.tool(connect=[endpoint]), "rec")
+    with mirrax_record(path, endpoint) as recorder:
+        assert until(lambda: path.exists() and inspect(path).messages > 0, 60, step=0.1), "the recorder never wrote"
+        assert bridge.wait_matched("cmd_vel", 10.0)
+        sent = [i * 1e-4 for i in range(1, 201)]  # turn rates too small to matter, each its own
+        for wz in sent:
+            bridge.publish("cmd_vel", m.twist(0.0, 0.0, wz))
+        assert until(lambda: len(at_robot) >= len(sent), 30, step=0.05), len(at_robot)
+
+        def recorded() -> list[float]:
+            store = m.typestore()
+            return [store.deserialize_cdr(msg.data, "geometry_msgs/msg/Twist").angular.z
+                    for msg in read_messages(path) if msg.topic == "/rec/cmd_vel"]
+
+        assert until(lambda: len(recorded()) >= len(sent), 30, step=0.2), len(recorded())
+        stop_recording(recorder)
+    bridge.close()
+    assert at_robot == sent
+    assert recorded() == sent  # all 200, in the order sent
+
+
+def test_mirrax_record_waits_for_the_robot_and_says_so(desc, tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    path = tmp_path / "early.mcap"
+    with mirrax_record(path, endpoint) as recorder:
+        line = recorder.stderr.readline()  # blocks until the recorder says something
+        assert f"waiting for the robot at {endpoint}" in line, line
+        assert recorder.poll() is None and not path.exists()
+        with agent_on_loopback(desc, "rec", endpoint):
+            assert until(lambda: path.exists() and inspect(path).messages > 100, 90, step=0.2)
+            stop_recording(recorder)
+    assert inspect(path).complete

@@ -106,7 +106,7 @@ def test_sigkilled_agent_is_stopped_by_the_servos_bus_watchdog(desc, tmp_path: P
                        stdout=log, stderr=subprocess.STDOUT)
     client = publisher = port = None
     try:
-        client = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns)
+        client = Bus.open(ZenohOptions.tool(connect=[endpoint]), ns, wait_s=STARTUP_S)  # it starts meanwhile
         latest: dict[str, object] = {}
         client.subscribe("status", lambda msg, _raw: latest.__setitem__("status", msg))
         client.subscribe("odom", lambda msg, _raw: latest.__setitem__("odom", msg))

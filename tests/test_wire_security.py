@@ -101,7 +101,8 @@ class RobotSide:
             return {name for name, _ in self.arrived}
 
     def peers(self) -> int:
-        return len(list(self.bus.session.info.peers_zid()))
+        """Sessions linked to the robot (tools are its clients, so not in peers_zid)."""
+        return len(list(self.bus.session.info.transports()))
 
     def publish_odom(self) -> None:
         self.bus.publish("odom", m.odometry(1.0, 0.5, 0.25, 0.0))
@@ -130,8 +131,8 @@ def open_bus() -> Iterator[Callable[..., Bus]]:
     """Open a tool's bus on a profile; every bus opened is closed at the end of the test."""
     opened: list[Bus] = []
 
-    def opener(profile: Path | None, **explicit: object) -> Bus:
-        bus = Bus.open(ZenohOptions.tool(config_file=profile, **explicit), NS)
+    def opener(profile: Path | None, wait_s: float = 0.0, **explicit: object) -> Bus:
+        bus = Bus.open(ZenohOptions.tool(config_file=profile, **explicit), NS, wait_s=wait_s)
         opened.append(bus)
         return bus
 
@@ -217,8 +218,8 @@ def test_the_profiles_keep_their_tls_endpoints_and_our_loopback_defaults(zset: Z
         tool = build_config(ZenohOptions.tool(config_file=zset.folder / f"{who}.json5"))
         assert get(tool, "connect/endpoints") == [zset.endpoint]
         assert get(tool, "listen/endpoints") == []
+    assert (get(robot, "mode"), get(tool, "mode")) == ("peer", "client")
     for config in (robot, tool):
-        assert get(config, "mode") == "peer"
         assert get(config, "scouting/multicast/enabled") is False
         assert get(config, "scouting/gossip/enabled") is False
         assert get(config, "transport/shared_memory/enabled") is False
@@ -284,8 +285,8 @@ def test_a_stranger_cannot_connect_and_nothing_it_sends_arrives(
 ) -> None:
     profile, explicit = stranger(zset, kind)
     with pytest.raises(SessionError, match="Unable to connect"):  # as a client it fails at once
-        open_session(ZenohOptions.tool(mode="client", config_file=profile, **explicit)).close()
-    intruder = open_bus(profile, **explicit)  # as a peer it opens and keeps trying
+        open_session(ZenohOptions.tool(config_file=profile, **explicit)).close()
+    intruder = open_bus(profile, mode="peer", **explicit)  # as a peer it opens and keeps trying
     station = open_bus(zset.station_profile)
     station_control(robot, station, b"control 1")
     for name in ("estop", "cmd_vel"):
@@ -398,7 +399,7 @@ def test_the_agent_stays_latched_when_a_stranger_releases(zset: ZenohSecuritySet
          "--duration", "170"],  # stops by itself should this test die without closing it
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr)
     try:
-        station = open_bus(zset.station_profile)
+        station = open_bus(zset.station_profile, wait_s=120.0)  # the agent starts meanwhile
         statuses = Statuses(station)
         statuses.wait(lambda s: True, timeout=120.0)  # the simulated world takes a while to load
         assert station.wait_matched("estop", ARRIVAL_S)
@@ -407,7 +408,7 @@ def test_the_agent_stays_latched_when_a_stranger_releases(zset: ZenohSecuritySet
         latched_from = statuses.count()
 
         recorder = open_bus(variant(zset, zset.recorder_profile, "recorder_without_own_acl", without_own_acl))
-        bare = open_bus(None, connect=[zset.endpoint.replace("tls/", "tcp/")])
+        bare = open_bus(None, mode="peer", connect=[zset.endpoint.replace("tls/", "tcp/")])  # keeps trying
         assert recorder.wait_matched("estop", ARRIVAL_S)
         recorder.publish("estop", m.bool_msg(False))
         bare.publish("estop", m.bool_msg(False))

@@ -116,9 +116,10 @@ def pair(ns, endpoint, errors):
 
 def test_defaults_follow_the_spec():
     tool = ZenohOptions()
-    assert (tool.mode, tool.listen, tool.connect) == ("peer", [], [DEFAULT_ENDPOINT])
+    assert (tool.mode, tool.listen, tool.connect) == ("client", [], [DEFAULT_ENDPOINT])
     agent = ZenohOptions.agent()
-    assert (agent.listen, agent.connect) == (["tcp/127.0.0.1:7447"], [])
+    assert (agent.mode, agent.listen, agent.connect) == ("peer", ["tcp/127.0.0.1:7447"], [])
+    assert ZenohOptions.tool(listen=["tcp/127.0.0.1:7448"]).mode == "peer"  # a tool told to listen
     assert ZenohOptions.tool() == tool
     c = build_config(agent)
     assert _cfg(c, "mode") == "peer"
@@ -209,7 +210,7 @@ def test_bad_endpoints(ep, why):
 
 
 def test_listen_port_zero_and_client_rules():
-    assert ZenohOptions(listen=["tcp/127.0.0.1:0"]).listen == ["tcp/127.0.0.1:0"]
+    assert ZenohOptions(mode="peer", listen=["tcp/127.0.0.1:0"]).listen == ["tcp/127.0.0.1:0"]
     with pytest.raises(ValueError, match="client does not listen"):
         ZenohOptions(mode="client", listen=["tcp/127.0.0.1:7447"])
     with pytest.raises(SessionError, match="connect endpoint"):
@@ -223,6 +224,34 @@ def test_client_without_agent_fails_fast():
         open_session(ZenohOptions(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
     assert time.monotonic() - t0 < 5.0
     assert "/root/.cargo" not in str(info.value)
+
+
+def test_a_waiting_client_opens_once_the_robot_listens_and_follows_it_through_a_restart(endpoint):
+    said: list[str] = []
+    robots: list[Bus] = []
+
+    def on_wait(line: str) -> None:  # the robot comes up only once the client has said it waits
+        said.append(line)
+        if not robots:
+            robots.append(Bus.open(ZenohOptions.agent(listen=[endpoint]), "w"))
+
+    tool = Bus.open(ZenohOptions(connect=[endpoint]), "w", wait_s=60.0, on_wait=on_wait)
+    try:
+        assert said and f"waiting for the robot at {endpoint}" in said[0], said
+        heard: list[float] = []
+        tool.subscribe("odom", lambda msg, _raw: heard.append(msg.pose.pose.position.x))
+        def heard_from(robot: Bus, x: float) -> bool:
+            assert _wait(lambda: robot.wait_matched("odom", 0.1), 30.0)
+            return _wait(lambda: robot.publish("odom", m.odometry(0.0, x, 0.0, 0.0)) or x in heard, 30.0)
+
+        assert heard_from(robots[0], 1.0), heard
+        robots[0].close()
+        robots.append(Bus.open(ZenohOptions.agent(listen=[endpoint]), "w"))  # restarted, same endpoint
+        assert heard_from(robots[1], 2.0), heard
+    finally:
+        tool.close()
+        for robot in robots:
+            robot.close()
 
 
 def test_port_in_use(endpoint):

@@ -24,6 +24,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import os
+import tempfile
 import threading
 import time
 from collections import deque
@@ -79,6 +80,19 @@ class RecordingHealth:
 
 def _reason(path: Path, exc: OSError) -> str:
     return f"{path}: {exc.strerror or type(exc).__name__}"
+
+
+def check_destination(out: Path, *, directory: bool) -> None:
+    """Raise :class:`RecordingError` (one line) now if a recorder for ``out`` could not write
+    there: tools check before they wait for the robot, not minutes later. Creates the folder."""
+    if not directory and out.exists():
+        raise RecordingError(f"{out}: exists; choose another --out (a mission is never overwritten)")
+    folder = out if directory else out.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as exc:
+        raise RecordingError(_reason(folder, exc)) from None
 
 
 def ros_topic(ns: str, topic: str) -> str:
@@ -224,7 +238,7 @@ class MissionRecorder:
             self._base = out.with_suffix("")
         self._single = out if not directory else None
         if self._single is not None and self._single.exists():
-            raise RecordingError(f"{self._single}: exists; choose another --out (a mission is never overwritten)")
+            check_destination(self._single, directory=False)  # raises: exists
         self._lock = threading.Lock()
         self._part = 1
         self.paths: list[Path] = []

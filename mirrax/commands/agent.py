@@ -64,6 +64,11 @@ def zenoh_options(args: argparse.Namespace, *, agent: bool):
         raise CommandError(str(exc).splitlines()[0]) from None
 
 
+def say_waiting(line: str) -> None:
+    """How a tool that waits for the robot says so (stderr: stdout carries the URL)."""
+    print(f"mirrax: {line}; Ctrl-C to stop", file=sys.stderr, flush=True)
+
+
 def build_agent(args: argparse.Namespace, wire=None):
     """The Agent the options ask for (shared with ``mirrax demo``): the simulated robot's parts
     with ``--sim``, else the robot's own, which today are its servo bus alone (no drivers yet for

@@ -28,6 +28,7 @@ from mirrax.commands.station import add_web_arguments, start_station, stop_stati
 
 AGENT_READY_TIMEOUT_S = 120.0  # loading the world's meshes and the ray caster, on a busy machine
 AGENT_STOP_TIMEOUT_S = 10.0
+AGENT_POLL_S = 0.5  # how long each attempt to reach the starting agent waits
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -84,17 +85,22 @@ def start_agent(args: argparse.Namespace, endpoint: str) -> subprocess.Popen:
     proc = subprocess.Popen(agent_command(args, endpoint), stdin=subprocess.DEVNULL,
                             preexec_fn=_die_with_parent)  # noqa: PLW1509 - only the prctl call runs there
     try:
+        deadline = time.monotonic() + AGENT_READY_TIMEOUT_S
+        probe = None
+        # A client opens once the agent listens: retry in short waits, watching the process.
+        while probe is None and proc.poll() is None and time.monotonic() < deadline:
+            try:
+                probe = Bus.open(ZenohOptions.tool(connect=[endpoint]), args.ns, wait_s=AGENT_POLL_S)
+            except (SessionError, ValueError) as exc:
+                if "Unable to connect" not in str(exc):
+                    raise CommandError(str(exc).splitlines()[0]) from None
         try:
-            probe = Bus.open(ZenohOptions.tool(connect=[endpoint]), args.ns)
-        except (SessionError, ValueError) as exc:
-            raise CommandError(str(exc).splitlines()[0]) from None
-        try:
-            deadline = time.monotonic() + AGENT_READY_TIMEOUT_S
-            while proc.poll() is None and time.monotonic() < deadline:
+            while probe is not None and proc.poll() is None and time.monotonic() < deadline:
                 if probe.get_latched("robot_description", timeout=1.0) is not None:
                     return proc
         finally:
-            probe.close()
+            if probe is not None:
+                probe.close()
         if proc.poll() is not None:
             code = proc.returncode
             raise CommandError(f"the simulated agent exited with code {code} before it was ready (its reason is above)")

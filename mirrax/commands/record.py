@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -10,7 +11,7 @@ import time
 from pathlib import Path
 
 from mirrax.commands import CommandError
-from mirrax.commands.agent import add_zenoh_arguments, zenoh_options
+from mirrax.commands.agent import add_zenoh_arguments, say_waiting, zenoh_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,14 +66,16 @@ def repair(path: Path, out: Path | None = None) -> int:
 
 def record(args: argparse.Namespace) -> int:
     from groundstation.recording.live import NamespaceRecorder
-    from groundstation.recording.writer import MissionMetadata, MissionRecorder, RecordingError
+    from groundstation.recording.writer import MissionMetadata, MissionRecorder, RecordingError, check_destination
     from robot_agent.description import DEFAULT_DESCRIPTION
     from robot_agent.wire.session import Bus, SessionError
 
-    if args.out.exists():  # before connecting: a mission is never overwritten
-        raise CommandError(f"{args.out}: exists; choose another --out (a mission is never overwritten)")
+    try:  # before waiting for the robot: an existing mission, a read-only or full folder
+        check_destination(args.out, directory=False)
+    except RecordingError as exc:
+        raise CommandError(f"cannot record: {exc}") from None
     try:
-        bus = Bus.open(zenoh_options(args, agent=False), args.ns)
+        bus = Bus.open(zenoh_options(args, agent=False), args.ns, wait_s=math.inf, on_wait=say_waiting)
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     urdf = bus.get_latched("robot_description", timeout=2.0)

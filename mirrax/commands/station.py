@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
@@ -12,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mirrax.commands import CommandError
-from mirrax.commands.agent import add_zenoh_arguments, zenoh_options
+from mirrax.commands.agent import add_zenoh_arguments, say_waiting, zenoh_options
 
 
 def add_access_arguments(p: argparse.ArgumentParser) -> None:
@@ -82,17 +83,23 @@ def start_station(args: argparse.Namespace, options, desc):
     returns (link, app, recording), recording None with ``--no-record``."""
     from groundstation.app import StationApp
     from groundstation.link import RobotLink
+    from groundstation.recording.writer import RecordingError, check_destination
     from robot_agent.wire.session import SessionError
 
     if not 0 <= args.port <= 65535:
         raise CommandError(f"--port must be in [0, 65535], got {args.port}")
+    if not args.no_record:  # a read-only or full folder is said now, not once the robot is up
+        try:
+            check_destination(args.record, directory=True)
+        except RecordingError as exc:
+            raise CommandError(f"cannot record: {exc} (--no-record runs without)") from None
     link = RobotLink(options, args.ns, desc)
     # The app subscribes its map to the link's telemetry: made before the link starts, it misses nothing.
     access = access_settings(args, getattr(args, "command", "station"))
     app = StationApp(desc, link, map_config=map_config(args), host=args.host, port=args.port,
                      gamepad=not args.no_gamepad, **access)
     try:
-        link.start()
+        link.start(wait_s=math.inf, on_wait=say_waiting)
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     recording = None if args.no_record else start_recording(args, link)
