@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from robot_agent.description import RobotDescription
+from robot_agent.model.tf_tree import MAP_FRAME
 from robot_agent.wire import messages as m
 from robot_agent.wire.session import Bus, WaitCallback, ZenohOptions
 from robot_agent.wire.status import StatusReport
@@ -270,4 +271,4 @@ class RobotLink:
         self._publish("cmd_scan", m.scan_command(pan_from, pan_to, rate), wait=True)
 
     def send_goal(self, x: float, y: float, yaw: float) -> None:
-        self._publish("cmd_goal", m.pose_stamped(time.time(), "odom", x, y, 0.0, yaw), wait=True)
+        self._publish("cmd_goal", m.pose_stamped(time.time(), MAP_FRAME, x, y, 0.0, yaw), wait=True)

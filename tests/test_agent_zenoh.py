@@ -197,7 +197,9 @@ def test_status_reports_geometry_and_servos(running, desc):
     assert s.gsi == pytest.approx(0.2357, abs=1e-3)
     assert s.footprint_width_m == pytest.approx(0.4865, abs=1e-3)
     assert s.battery_v == pytest.approx(desc.battery.nominal_v, abs=0.5)
-    assert s.pose_source == "ground_truth"
+    assert s.pose_source == "scan_matching"  # the simulator's default too: no ground truth unless asked
+    s = rec.wait("status", lambda s: s.localization == "tracking")  # the front scans match its own map
+    assert s.match_fitness > 0.8 and s.match_rmse_m < 0.03 and s.pose_std_m < 0.05, s  # the map starts here
     assert {sv.name for sv in s.servos} == {"wheel_1", "wheel_2", "wheel_3", "wheel_4", "leg_1", "leg_2", "pan", "tilt"}
 
 

@@ -106,7 +106,7 @@ def test_recorded_mission_opens_in_rosbags_and_mcap(desc, robot, tmp_path):
             msg = store.deserialize_cdr(raw, conn.msgtype)
             decoded[conn.topic] += 1
             if conn.topic == "/rec/odom":
-                assert msg.header.frame_id == "odom"
+                assert msg.header.frame_id == "map"  # the pose estimate (tf: map -> odom -> base_link)
         assert {c.topic for c in bag.connections} >= {f"/rec/{t}" for t in TELEMETRY}
     assert decoded == counts
 

@@ -29,8 +29,10 @@ from robot_agent.agent.robot import JOINT_NAMES
 from robot_agent.agent.simulated import SimulatedMirrax
 from robot_agent.model import frames
 from robot_agent.model.tf_tree import (
+    MAP_FRAME,
     ODOM_FRAME,
     ROOT_LINK,
+    TRUTH_FRAME,
     LinkTransform,
     fixed_transforms,
     joint_tree,
@@ -160,20 +162,26 @@ def test_the_urdf_reads_back_as_the_same_tree(desc):
 # --- the agent's telemetry ------------------------------------------------------------------
 
 
-def test_tf_carries_odom_base_and_the_moving_joints_tf_static_the_fixed(desc):
+def test_tf_carries_map_odom_base_and_the_moving_joints_tf_static_the_fixed(desc):
     q = POSES[1]
-    x = np.array([0.4, -0.2, 0.8, q.leg_1, q.leg_2])
-    msgs = dict(telemetry.state_messages(desc, 12.5, x, (0.0, 0.0, 0.0), q, WHEEL_ANGLES, [0.0] * len(JOINT_NAMES)))
+    x = np.array([0.4, -0.2, 0.8, q.leg_1, q.leg_2])  # the pose in the map
+    correction = np.array([0.05, -0.03, 0.02])  # map -> odom
+    msgs = dict(telemetry.state_messages(desc, 12.5, x, correction, (0.0, 0.0, 0.0), q, WHEEL_ANGLES,
+                                         [0.0] * len(JOINT_NAMES)))
     static = telemetry.static_tf_message(desc, 12.5)
     tree = joint_tree(desc)
     tf = tf_edges(msgs["tf"])
-    assert [(p, c) for p, c, _ in tf] == [(ODOM_FRAME, ROOT_LINK)] + [
+    assert [(p, c) for p, c, _ in tf] == [(MAP_FRAME, ODOM_FRAME), (ODOM_FRAME, ROOT_LINK)] + [
         (t.parent, t.child) for t in moving_transforms(tree, positions_of(q))]
     assert [(p, c) for p, c, _ in tf_edges(static)] == [(t.parent, t.child) for t in fixed_transforms(tree)]
     assert {ts.header.stamp.sec + ts.header.stamp.nanosec * 1e-9 for ts in msgs["tf"].transforms} == {12.5}
-    poses = chain(tf + tf_edges(static), ODOM_FRAME)
-    assert set(poses) == urdf_links(build_urdf(desc)) | {ODOM_FRAME}
+    poses = chain(tf + tf_edges(static), MAP_FRAME)
+    assert set(poses) == urdf_links(build_urdf(desc)) | {MAP_FRAME, ODOM_FRAME}
+    planar_correction = frames.transform(frames.rot_z(correction[2]), (correction[0], correction[1], 0.0))
+    np.testing.assert_allclose(poses[ODOM_FRAME], planar_correction, atol=1e-12)
     np.testing.assert_allclose(poses[ROOT_LINK], frames.base_in_odom(desc, *x[:3]), atol=1e-12)
+    odom = msgs["odom"]
+    assert odom.header.frame_id == MAP_FRAME and odom.pose.pose.position.x == x[0]
     for name, t in frames.sensor_frames_in_base(desc, q).items():
         np.testing.assert_allclose(poses[name], frames.base_in_odom(desc, *x[:3]) @ t, atol=1e-9, err_msg=name)
 
@@ -235,7 +243,7 @@ def test_every_part_starts_with_robot_description_and_tf_static(mission, desc):
         assert m.header_stamp_s(msgs[1][1].transforms[0]) <= m.header_stamp_s(first_tf.transforms[0])
 
 
-def test_every_link_of_the_recorded_urdf_hangs_from_odom(mission):
+def test_every_link_of_the_recorded_urdf_hangs_from_map(mission):
     recorder, _path = mission
     for part in recorder.paths:
         msgs = decoded(part)
@@ -245,10 +253,10 @@ def test_every_link_of_the_recorded_urdf_hangs_from_odom(mission):
         for msg in (msg for name, msg in msgs if name == "tf"):
             edges = tf_edges(msg) + static
             named = {p for p, _c, _t in edges} | {c for _p, c, _t in edges}
-            assert named - {ODOM_FRAME} <= links  # the URDF names every frame of tf and tf_static
+            assert named - {MAP_FRAME, ODOM_FRAME, TRUTH_FRAME} <= links  # the URDF names every frame but those
             children = [c for _p, c, _t in edges]
             assert len(children) == len(set(children))  # one parent each, across both topics
-            assert set(chain(edges, ODOM_FRAME)) == links | {ODOM_FRAME}
+            assert set(chain(edges, MAP_FRAME)) == links | {MAP_FRAME, ODOM_FRAME, TRUTH_FRAME}  # simulated: truth
 
 
 def test_recorded_transforms_are_the_model_at_the_recorded_joint_states(mission, desc):
@@ -266,7 +274,7 @@ def test_recorded_transforms_are_the_model_at_the_recorded_joint_states(mission,
         positions = dict(zip(js.name, js.position, strict=True))
         recorded = {c: (p, t) for p, c, t in tf_edges(msg)}
         expected = moving_transforms(tree, positions)
-        assert set(recorded) == {ROOT_LINK} | {t.child for t in expected}
+        assert set(recorded) == {ODOM_FRAME, ROOT_LINK, TRUTH_FRAME} | {t.child for t in expected}
         for t in expected:
             parent, matrix = recorded[t.child]
             assert parent == t.parent

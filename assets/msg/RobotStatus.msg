@@ -7,7 +7,7 @@ string mode
 bool estop
 # True while port-transit mode (straight-line legs) is on.
 bool port_transit
-# Source of the published pose: "ground_truth" or "odometry".
+# Source of the published pose: "scan_matching", "odometry" or "ground_truth" (simulator only).
 string pose_source
 # The assist started by ModeCommand assist ("" before any), whether it is running, and its step:
 # while running "find", "align", "fold", "approach", "straighten", "pass" or "open", each maybe
@@ -45,3 +45,16 @@ mirrax_msgs/ServoStatus[] servos
 # Achieved control loop rate (Hz) and its jitter (ms).
 float64 loop_hz
 float64 loop_jitter_ms
+
+# The robot's own pose estimate (front scans matched to its map, fused with odometry; it runs
+# whatever pose_source says): "tracking", "odometry" (no usable match lately: dead reckoning),
+# "lost" (none for a while), or "" on a robot without a front LiDAR.
+string localization
+# The last scan match: share of the scan's points matched, and their RMS distance to the map (m).
+float64 match_fitness
+float64 match_rmse_m
+# 1-sigma of the estimate: position (m, the larger axis) and heading (rad).
+float64 pose_std_m
+float64 pose_std_rad
+# True while a stop-and-scan sweep is measured: the top LiDAR's scans that build the 3D map.
+bool sweeping

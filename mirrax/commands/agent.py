@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from mirrax.commands import CommandError
+from robot_agent.agent.commands import POSE_SOURCES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,8 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="servo bus: 'sim' or 'dynamixel:/dev/ttyUSB0[?baud=1000000]' (default: sim with --sim)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="control loop rate (default: the description's)")
-    p.add_argument("--pose-source", choices=("ground_truth", "odometry"), default=None,
-                   help="pose published on odom (default: ground_truth in sim, odometry on hardware)")
+    p.add_argument("--pose-source", choices=POSE_SOURCES, default=None,
+                   help="the pose the robot acts on and publishes (default: scan_matching where the robot has "
+                        "a front LiDAR, else odometry; ground_truth only with --sim, for comparisons)")
     p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
                    help="--sim only: simulated seconds per wall second (0: as fast as possible)")
     p.add_argument("--slip", type=float, default=0.0, help="--sim only: mean wheel slip fraction, e.g. 0.05")

@@ -12,11 +12,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from robot_agent.agent.robot import ARM, LEGS
 from robot_agent.description import RobotDescription
+from robot_agent.localization import se2
+from robot_agent.model.tf_tree import MAP_FRAME, ODOM_FRAME
 from robot_agent.wire import messages as m
 
-POSE_SOURCES = ("ground_truth", "odometry")
+POSE_SOURCES = ("scan_matching", "odometry", "ground_truth")
 
 
 class Refused(Exception):
@@ -74,13 +78,16 @@ def check_sweep(desc: RobotDescription, msg: Any) -> None:
         raise Refused(f"refused: scan rate {msg.rate_rad_s:.3f} rad/s must be in (0, {rate_max:.3f}] rad/s")
 
 
-def goal_pose(desc: RobotDescription, msg: Any, x: Any) -> tuple[float, float, float]:
-    """A cmd_goal's (x, y, yaw) in odom (m, rad), within reach of the robot at pose ``x``."""
-    if msg.header.frame_id not in ("", "odom"):
-        raise Refused(f"refused: goal frame {msg.header.frame_id!r}; goals are in odom")
+def goal_pose(desc: RobotDescription, msg: Any, x: Any, correction: Any) -> tuple[float, float, float]:
+    """A cmd_goal's (x, y, yaw) in the map (m, rad), within reach of the robot at pose ``x``
+    (map). A goal in odom is moved into the map by the ``correction`` map -> odom; "" is map."""
+    if msg.header.frame_id not in ("", MAP_FRAME, ODOM_FRAME):
+        raise Refused(f"refused: goal frame {msg.header.frame_id!r}; goals are in {MAP_FRAME} or {ODOM_FRAME}")
     gx, gy, theta = m.pose_stamped_to_xy_yaw(msg)
     if not all(math.isfinite(v) for v in (gx, gy, theta)):
         raise Refused("refused: goal pose is not finite")
+    if msg.header.frame_id == ODOM_FRAME:
+        gx, gy, theta = se2.compose(np.asarray(correction, dtype=float), np.array([gx, gy, theta]))
     reach = desc.control.goal_reach_m
     if not math.hypot(gx - x[0], gy - x[1]) <= reach:  # an overflow to inf is refused too
         raise Refused(f"refused: goal ({gx:.4g}, {gy:.4g}) m is farther than the {reach:g} m "
@@ -88,9 +95,12 @@ def goal_pose(desc: RobotDescription, msg: Any, x: Any) -> tuple[float, float, f
     return gx, gy, theta
 
 
-def check_pose_source(name: str, *, has_truth: bool) -> None:
-    """One of :data:`POSE_SOURCES`, and ground truth only where the robot has one."""
+def check_pose_source(name: str, *, has_truth: bool, has_front_lidar: bool) -> None:
+    """One of :data:`POSE_SOURCES`; ground truth only where the robot has one, scan matching
+    only with a front LiDAR."""
     if name not in POSE_SOURCES:
         raise Refused(f"refused: pose source {name!r} is not one of {', '.join(POSE_SOURCES)}")
     if name == "ground_truth" and not has_truth:
         raise Refused("refused: ground truth exists only on the simulated robot")
+    if name == "scan_matching" and not has_front_lidar:
+        raise Refused("refused: scan matching needs the front LiDAR, and this robot has none")

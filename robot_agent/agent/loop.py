@@ -39,7 +39,7 @@ from robot_agent.agent.assist import FRONT_SCAN, AssistHook
 from robot_agent.agent.clock import Clock, Periodic, SimClock
 from robot_agent.agent.commands import Outcome, Refused
 from robot_agent.agent.inbox import CommandInbox, EstopLatch, TokenBucket, clip
-from robot_agent.agent.odometry import WheelOdometry
+from robot_agent.agent.pose import PoseKeeper
 from robot_agent.agent.robot import JOINT_NAMES, LEGS, WHEELS, Robot
 from robot_agent.agent.status import FaultEvents, GeometryFigures, LoopFigures, battery_voltage, servo_reports
 from robot_agent.control.feedback import FeedbackController
@@ -95,15 +95,18 @@ class Agent:
         self.controller = FeedbackController.from_description(desc)
         self.trajectory_config = TrajectoryConfig.from_description(desc)
         truth = robot.ground_truth
-        self.pose_source = pose_source or ("ground_truth" if truth is not None else "odometry")
+        self.has_front_lidar = any(s.topic == FRONT_SCAN for s in robot.sensors)
+        source = pose_source or ("scan_matching" if self.has_front_lidar else "odometry")
         try:
-            commands.check_pose_source(self.pose_source, has_truth=truth is not None)
+            commands.check_pose_source(source, has_truth=truth is not None, has_front_lidar=self.has_front_lidar)
         except Refused as refusal:
             raise ValueError(str(refusal).removeprefix("refused: ")) from None
         if start is None:
             start = truth.pose() if truth is not None else np.zeros(5)
         x0 = np.array(start, dtype=float)
-        self.odometry = WheelOdometry(self.kp, x0)
+        stepped = isinstance(clock, SimClock) and clock.time_scale == 0  # repeatable: localize in the loop
+        self.pose = PoseKeeper(desc, self.kp, x0, source, localize=self.has_front_lidar, synchronous=stepped)
+        self.odometry = self.pose.odometry
         self.x = x0.copy()
         self.states: dict[str, ServoState] = {}
         self.leg_setpoint = x0[3:].copy()
@@ -140,6 +143,11 @@ class Agent:
         self._thread: threading.Thread | None = None
         self.urdf = build_urdf(desc)
         self.ticks = 0
+        self.sweeping = False  # a stop-and-scan sweep is being measured (status: sweeping)
+
+    @property
+    def pose_source(self) -> str:
+        return self.pose.source
 
     # -- wiring ---------------------------------------------------------------------------------
 
@@ -171,6 +179,7 @@ class Agent:
     def start(self) -> None:
         """Run the loop in a background thread until :meth:`stop`."""
         self.connect()
+        self.pose.start()
         self._thread = threading.Thread(target=self.run, name="mirrax-agent-loop", daemon=True)
         self._thread.start()
 
@@ -179,6 +188,7 @@ class Agent:
         if self._thread is not None:
             self._thread.join(timeout=5)
         self._safe_stop()
+        self.pose.stop()
         self.inbox.close()
 
     def run(self) -> None:
@@ -284,13 +294,8 @@ class Agent:
         self.arm = (lift, self.states["pan"].position, self.states["tilt"].position)
 
         # 2. pose
-        if dt > 0:
-            self.odometry.update(dt, wheel_rates, legs, leg_rates)
         truth = robot.ground_truth
-        if self.pose_source == "ground_truth" and truth is not None:
-            self.x = truth.pose()
-        else:
-            self.x = self.odometry.x.copy()
+        self.x = self.pose.update(dt, wheel_rates, legs, leg_rates, truth.pose() if truth is not None else None)
 
         # 3. commands: a stop latched in another thread first, then a bounded number of the rest
         self._sync_estop()
@@ -298,7 +303,7 @@ class Agent:
             self._handle(now, topic, item, generation)
             self._sync_estop()
         milestone = self.assist.milestone()
-        self.assist.tick(now, self.supervisor, self.x, lift, self._collision)
+        self.assist.tick(now, self.supervisor, self.odometry.x, lift, self._collision)  # odom: smooth
         self._status_now |= self.assist.milestone() != milestone  # each step shown as it starts
 
         # 4. supervisor and control
@@ -315,6 +320,9 @@ class Agent:
             self.supervisor.command_arm(now, pan=self.sweep.target(now))
             if self.sweep.done(now):
                 self.sweep = None
+        sweeping = self.sweep is not None and self.sweep.sweeping(now)
+        self._status_now |= sweeping != self.sweeping  # the map keeps the top scans between these two
+        self.sweeping = sweeping
         out = self.supervisor.tick(now, tuple(wheel_rates), tuple(legs), self.arm)
         if out.watchdog_fired:
             self._status_now = True
@@ -459,13 +467,10 @@ class Agent:
                 notes.append(f"{self.assist.name} cancelled")
             else:
                 notes.append("goal cancelled" if had else "nothing to cancel")
-        if msg.pose_source:
-            truth = self.robot.ground_truth
-            commands.check_pose_source(msg.pose_source, has_truth=truth is not None)
-            if msg.pose_source == "odometry" and self.pose_source != "odometry" and truth is not None:
-                # Hand over without a jump: odometry continues from where the truth was.
-                self.odometry.x = truth.pose()
-            self.pose_source = msg.pose_source
+        if msg.pose_source:  # odometry holds the correction where it is: the pose does not jump
+            commands.check_pose_source(msg.pose_source, has_truth=self.robot.ground_truth is not None,
+                                       has_front_lidar=self.has_front_lidar)
+            self.pose.source = msg.pose_source
             notes.append(f"pose source {msg.pose_source}")
         if msg.port_transit in (0, 1):
             self.supervisor.set_port_transit(bool(msg.port_transit))
@@ -492,7 +497,7 @@ class Agent:
         return "accepted"
 
     def _start_goal(self, now: float, msg: Any) -> str:
-        goal = commands.goal_pose(self.desc, msg, self.x)
+        goal = commands.goal_pose(self.desc, msg, self.x, self.pose.correction)
         if self.supervisor.mode in (Mode.ESTOP, Mode.RECONFIGURING):
             return f"refused: cannot drive while {self.supervisor.mode.value}"
         try:
@@ -534,11 +539,10 @@ class Agent:
         status_due = (self._status_due.due(now) or self._status_urgent
                       or (self._status_now and self._replies.take(now)))
         j = self.joints
-        if self.wire is None:  # nobody to send to: only a running assist's sensor is polled
+        if self.wire is None:  # nobody to send to: only the front LiDAR (localization, an assist)
             if status_due:
                 self._status_now = self._status_urgent = False
-            if self.assist.active:
-                self._poll_sensors(now, j, only=FRONT_SCAN)
+            self._poll_sensors(now, j, only=FRONT_SCAN)
             return
         if state_due:
             velocities = [self.states[n].velocity if n in self.states else 0.0 for n in JOINT_NAMES]
@@ -546,8 +550,11 @@ class Agent:
                 velocities[ARM_LIFT_INDEX] = self.robot.arm_lift.velocity
             twist = self.odometry.body_twist()
             stamp = self._stamps.next("state", now)  # odom, joint_states and tf: one sample, one stamp
-            for topic, msg in telemetry.state_messages(self.desc, stamp, self.x, twist, j, self._wheel_angles,
-                                                       velocities):
+            health, truth = self.pose.health(), self.robot.ground_truth
+            for topic, msg in telemetry.state_messages(self.desc, stamp, self.x, self.pose.correction, twist, j,
+                                                       self._wheel_angles, velocities,
+                                                       health.covariance if health is not None else None,
+                                                       truth.pose() if truth is not None else None):
                 self.wire.publish(topic, msg)
         self._poll_sensors(now, j)
         if status_due:
@@ -561,8 +568,10 @@ class Agent:
                 continue
             for reading in sensor.poll(now, j):
                 reading = self._stamps.restamp(sensor.topic, reading)
-                if sensor.topic == FRONT_SCAN and self.assist.active:
-                    self.assist.scan(now, reading, self.x, j)  # type: ignore[arg-type]
+                if sensor.topic == FRONT_SCAN:
+                    self.pose.front_scan(reading, j.leg_2)  # type: ignore[arg-type]
+                    if self.assist.active:
+                        self.assist.scan(now, reading, self.odometry.x, j)  # type: ignore[arg-type]
                 if self.wire is not None:
                     self.wire.publish(sensor.topic, telemetry.reading_message(self.desc, sensor.frame, reading,
                                                                               self.x, j))
@@ -587,4 +596,5 @@ class Agent:
             gsi=gsi, support_margin_m=margin, footprint_width_m=width, last_command=self.outcome.command,
             last_outcome=self.outcome.text, outcome_seq=self.outcome_seq, outcome_repeats=self.outcome_repeats,
             servos=servo_reports(self.states), loop_hz=hz, loop_jitter_ms=jitter,
+            sweeping=self.sweeping, **self.pose.status_fields(),
         ).to_msg()

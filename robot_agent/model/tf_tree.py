@@ -32,6 +32,8 @@ JointKind = Literal["fixed", "revolute", "continuous"]
 Vector = tuple[float, float, float]
 ROOT_LINK = "base_link"
 ODOM_FRAME = "odom"
+MAP_FRAME = "map"  # map -> odom: the localization's correction (REP 105)
+TRUTH_FRAME = "base_link_truth"  # map -> base_link_truth: the simulator's true pose (simulation only)
 
 
 @dataclass(frozen=True, slots=True)

@@ -81,6 +81,12 @@ class StatusReport:
     servos: tuple[ServoReport, ...] = ()
     loop_hz: float = 0.0
     loop_jitter_ms: float = 0.0
+    localization: str = ""
+    match_fitness: float = 0.0
+    match_rmse_m: float = 0.0
+    pose_std_m: float = 0.0
+    pose_std_rad: float = 0.0
+    sweeping: bool = False
 
     def to_msg(self, frame_id: str = "") -> Any:
         _check_fits(ROBOT_STATUS, "outcome_seq", self.outcome_seq, UINT32_MAX)
