@@ -9,7 +9,8 @@ stop, sweep the pan through 360 deg at the description's pan rate, move on. Repo
 - incremental: one VoxelMap.insert per scan (the station's 40 Hz path): per-scan latency and
   points/s, first for ``--scans`` scans, then on up to ``--total`` points; open3d has no
   incremental map, so its line is voxel_down_sample of each scan on its own, for scale;
-- batch: one insert of all the points into an empty map against one voxel_down_sample call;
+- batch: one insert of all the points into an empty map against one voxel_down_sample call
+  (the best of 3 of each);
 - voxel counts (open3d's grid is anchored at the cloud's min bound - s/2, ours at 0: the counts
   differ by alignment only) and memory_bytes.
 """
@@ -124,20 +125,23 @@ def main() -> None:
 
     # batch
     for label, batch in ((f"{n1} points", np.concatenate(scans)), (f"{n_all} points", np.concatenate(all_scans))):
-        vb = VoxelMap(voxel_size=s)
-        t1 = time.perf_counter()
-        vb.insert(batch)
-        t_ours = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        cloud = o3d_cloud(batch)
-        t_conv = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        n_o3d = len(cloud.voxel_down_sample(s).points)
-        t_o3d = time.perf_counter() - t1
+        t_ours = t_o3d = math.inf
+        for _ in range(3):  # best of 3 on both sides, alternating: a loaded machine's noise is one-sided
+            vb = VoxelMap(voxel_size=s)
+            t1 = time.perf_counter()
+            vb.insert(batch)
+            t_ours = min(t_ours, time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            cloud = o3d_cloud(batch)
+            t_conv = time.perf_counter() - t1
+            t1 = time.perf_counter()
+            n_o3d = len(cloud.voxel_down_sample(s).points)
+            t_o3d = min(t_o3d, time.perf_counter() - t1)
         n_ref = len(np.unique(np.floor(batch / s).astype(np.int64), axis=0))
         print(f"batch {label:<16} VoxelMap.insert {t_ours * 1e3:7.0f} ms ({len(batch) / t_ours / 1e6:5.2f} Mpt/s)  "
               f"voxel_down_sample {t_o3d * 1e3:7.0f} ms ({len(batch) / t_o3d / 1e6:5.2f} Mpt/s, "
               f"+ {t_conv * 1e3:.0f} ms to build the cloud)")
+        print(f"  VoxelMap.insert / voxel_down_sample speed: {t_o3d / t_ours:.1f}x")
         print(f"  voxels: VoxelMap {len(vb)} (np.unique of floor(p/s): {n_ref}), open3d {n_o3d}; "
               f"memory_bytes {vb.memory_bytes() / 1e6:.1f} MB")
 

@@ -32,7 +32,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Literal
+from typing import Any, Literal
 
 import viser
 
@@ -68,14 +68,16 @@ WATCH_PERIOD_S = 0.05  # how often the pilot watchdog looks at the heartbeat
 class StationApp:
     def __init__(self, desc: RobotDescription, link: RobotLink, *, map_config: MapConfig | None = None,
                  host: str = "127.0.0.1", port: int = 8080, gamepad: bool = True, review: bool = False,
-                 token: str | None | Literal["new"] = "new", allow_origins: tuple[str, ...] = ()) -> None:
+                 token: str | None | Literal["new"] = "new", allow_origins: tuple[str, ...] = (),
+                 site: Any | None = None) -> None:
         """``review``: ``link`` is a :class:`~groundstation.review.MissionReplay` (a recorded
         mission, which builds its own map): a Timeline replaces every control that would command a
         robot. Live, the map worker is subscribed to the link here: make the app before starting
         the link, so that the map misses nothing. ``gamepad``: read gamepads in the browsers.
         ``token``: the operator token ("new": make one; None: none, loopback only, else
         :class:`~groundstation.access.AccessError`); ``allow_origins``: origins let in besides
-        the station's own."""
+        the station's own. ``site``: the site model (groundstation.mapping.attenuation) the live
+        gamma estimate attenuates through; None: free space."""
         self.token = new_token() if token == "new" else token
         check_bind(host, self.token)
         self.allow_origins = tuple(allow_origins)
@@ -84,7 +86,7 @@ class StationApp:
         self.review = review
         self.map_worker: MapWorker | None = None
         if not review:
-            self.map_worker = MapWorker(desc, map_config)
+            self.map_worker = MapWorker(desc, map_config, site)
             link.on_telemetry(self.map_worker.add_message)
         self.host = host
         self.requested_port = port

@@ -15,13 +15,15 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from groundstation.mapping.colour import GAMMA_SCALE_CPS, height_colours, log_colours
-from groundstation.mapping.gamma import SourceEstimate
-from groundstation.mapping.mission_map import MapConfig, MissionMap
+from groundstation.mapping.dose import dose_rates
+from groundstation.mapping.gamma_sources import SourcesEstimate, SourcesEstimator
+from groundstation.mapping.mission_map import SCAN_FRAMES, MapConfig, MissionMap, PendingScan
+from groundstation.mapping.scans import decode_laser_scan
 from groundstation.recording.reader import ReadReport, read_messages
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
@@ -29,7 +31,7 @@ from robot_agent.wire.messages import WireError
 
 ColourBy = Literal["height", "gamma"]
 CLOUD_SUFFIXES = (".ply", ".pcd")
-MAP_TOPICS = ("odom", "joint_states", "scan_front", "scan_top", "gamma")
+MAP_TOPICS = ("odom", "joint_states", "scan_front", "scan_top", "gamma", "status")  # status: the sweeps
 EXPORT_GAMMA_CAPACITY = 2_000_000  # 55 h of readings at 10 Hz, about 100 MB
 
 
@@ -76,6 +78,7 @@ def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
     mission_map = MissionMap(desc, MapConfig(voxel_size=voxel_size, gamma_capacity=EXPORT_GAMMA_CAPACITY))
     report = ReadReport(Path(path))
     out = Rebuilt(mission_map, report)
+    mission_map.batch_inserts(True)  # many scans a VoxelMap.insert: the same map, faster
     for i, rec in enumerate(read_messages(path, report)):
         if progress is not None and i % 500 == 0:
             progress(i)
@@ -83,18 +86,25 @@ def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
         if name not in MAP_TOPICS:
             continue
         try:
-            msg = m.decode(rec.data, rec.msgtype)
+            if name in SCAN_FRAMES:  # most of the bytes: read straight from the CDR (scans.py)
+                scan = decode_laser_scan(rec.data)
+                stamp = scan.stamp_s
+                mission_map.add_scan(PendingScan(name, stamp, scan.ranges, scan.angle_min, scan.angle_increment,
+                                                 scan.range_min, scan.range_max))
+            else:
+                msg = m.decode(rec.data, rec.msgtype)
+                stamp = m.header_stamp_s(msg)
+                mission_map.add_message(name, msg)
         except WireError:
             out.bad_payloads += 1
             continue
-        stamp = m.header_stamp_s(msg)
         out.first_stamp = stamp if out.first_stamp is None else min(out.first_stamp, stamp)
         out.last_stamp = stamp if out.last_stamp is None else max(out.last_stamp, stamp)
-        mission_map.add_message(name, msg)
         out.messages_used += 1
         if name == "odom":  # a new pose: scans up to it can be placed
             mission_map.insert_ready_scans()
     mission_map.insert_ready_scans(final=True)
+    mission_map.batch_inserts(False)
     return out
 
 
@@ -110,10 +120,28 @@ def map_arrays(mission_map: MissionMap) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(pts), np.concatenate(vals)
 
 
-def source_estimate(mission_map: MissionMap) -> SourceEstimate | None:
-    """The source estimate from the mission's readings: the map's own estimate step, due now."""
+def source_estimate(mission_map: MissionMap, site: Any | None = None) -> SourcesEstimate | None:
+    """The sources from the mission's readings: the map's own estimate step, due now; ``site``
+    (groundstation.mapping.attenuation.SiteModel) attenuates the rays, None: the map's own."""
+    if site is not None:
+        mission_map.estimator = SourcesEstimator(mission_map.desc, site)
     mission_map.update_estimate(0.0, force=True)
     return mission_map.estimate
+
+
+def write_dose_csv(path: Path, points: np.ndarray, estimate: SourcesEstimate | None, site: Any | None) -> int:
+    """The modelled H*(10) rate (uSv/h, groundstation.mapping.dose) at every map point; rows written."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    srcs = estimate.sources if estimate is not None else ()
+    dose = dose_rates(pts, np.array([e.position for e in srcs]).reshape(-1, 3),
+                      np.array([e.activity_bq for e in srcs]), site)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        f.write(f"# dose rate H*(10) from {len(srcs)} estimated source(s), "
+                + ("attenuated through the site model\n" if site is not None else "free space (no site model)\n"))
+        f.write("x_m,y_m,z_m,dose_usv_h\n")
+        np.savetxt(f, np.column_stack((pts, dose)), fmt=("%.3f", "%.3f", "%.3f", "%.5g"), delimiter=",")
+    return len(pts)
 
 
 def write_cloud(path: Path, points: np.ndarray, values: np.ndarray, colour_by: ColourBy,
@@ -145,7 +173,7 @@ GAMMA_COLUMNS = ("stamp_s", "x_m", "y_m", "z_m", "boresight_x", "boresight_y", "
                  "counts", "live_time_s", "interval_s", "rate_cps")
 
 
-def write_gamma_csv(path: Path, mission_map: MissionMap, estimate: SourceEstimate | None) -> int:
+def write_gamma_csv(path: Path, mission_map: MissionMap, estimate: SourcesEstimate | None) -> int:
     """Every reading with its detector position and boresight (odom frame), then the estimate.
 
     The source estimate comes first as ``#`` comment lines (a CSV reader skips them with
@@ -154,13 +182,20 @@ def write_gamma_csv(path: Path, mission_map: MissionMap, estimate: SourceEstimat
     arrays = mission_map.gamma.arrays()
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
-        if estimate is None:
+        if estimate is None or not estimate.sources:
             f.write("# source estimate: none (too few readings or no source above background)\n")
         else:
-            p, s = estimate.position, estimate.std_xyz
-            f.write(f"# source estimate: x {p[0]:.3f} y {p[1]:.3f} z {p[2]:.3f} m, "
-                    f"std {s[0]:.3f} {s[1]:.3f} {s[2]:.3f} m, activity {estimate.activity_bq:.4g} Bq, "
-                    f"from {estimate.n_readings} readings (single point source, maximum likelihood)\n")
+            for j, e in enumerate(estimate.sources):
+                p, s = e.position, e.std_xyz
+                f.write(f"# source {j + 1}: x {p[0]:.3f} y {p[1]:.3f} z {p[2]:.3f} m, "
+                        f"std {s[0]:.3f} {s[1]:.3f} {s[2]:.3f} m, activity {e.activity_bq:.4g} Bq "
+                        f"(std {e.activity_std_bq:.2g})\n")
+        if estimate is not None:
+            f.write(f"# {estimate.model_order} point source(s) by BIC of orders 0-{len(estimate.bic) - 1} "
+                    f"({' '.join(f'{b:.1f}' for b in estimate.bic)}), maximum likelihood from "
+                    f"{estimate.n_readings} readings, "
+                    + ("attenuated through the site model\n" if estimate.attenuation else
+                       "free space (no site model: shielded sources read weak)\n"))
         w = csv.writer(f)
         w.writerow(GAMMA_COLUMNS)
         rates = arrays.rates()

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.mapping.gamma import SourceEstimate
+from groundstation.mapping.gamma_sources import SourcesEstimate
 from groundstation.mapping.mission_map import LiveScan, MapConfig, MapStats, MissionMap
 from groundstation.mapping.voxels import ChunkKey
 from robot_agent.description import RobotDescription
@@ -95,7 +95,7 @@ class SharedMap:
             return replace(self.map.stats)
 
     @property
-    def estimate(self) -> SourceEstimate | None:
+    def estimate(self) -> SourcesEstimate | None:
         return self.map.estimate  # replaced whole, never changed in place
 
     @property
@@ -106,8 +106,8 @@ class SharedMap:
 class MapWorker(SharedMap):
     """The live map: telemetry in from any thread (:meth:`add_message`), built in its own thread."""
 
-    def __init__(self, desc: RobotDescription, config: MapConfig | None = None) -> None:
-        super().__init__(MissionMap(desc, config))
+    def __init__(self, desc: RobotDescription, config: MapConfig | None = None, site: Any | None = None) -> None:
+        super().__init__(MissionMap(desc, config, site))  # site: the gamma estimate's site model
         self._inbox: deque[tuple[str, Any, float]] = deque(maxlen=INBOX_MESSAGES)
         self.messages_dropped = 0
         self._wake = threading.Event()

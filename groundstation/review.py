@@ -126,7 +126,9 @@ class MissionReplay:
     def __init__(self, path: Path | str, desc: RobotDescription, *, map_config: MapConfig | None = None,
                  progress: Progress | None = None, snapshot_s: float = SNAPSHOT_S,
                  snapshot_budget_bytes: int = SNAPSHOT_BUDGET_BYTES,
-                 mission: MissionFiles | None = None) -> None:
+                 mission: MissionFiles | None = None, site: Any | None = None) -> None:
+        """``site``: the site model the gamma estimate attenuates through (None: free space)."""
+        self.site = site
         self.mission = mission or find_mission(path)
         self.parts = self.mission.paths
         self.path = self.parts[0]  # the first part present: what the status line names
@@ -309,7 +311,7 @@ class MissionReplay:
         return self._state.view
 
     def _fresh_state(self) -> _State:
-        return _State(SharedMap(MissionMap(self.desc, self.map_config)))
+        return _State(SharedMap(MissionMap(self.desc, self.map_config, self.site)))
 
     def _restored_state(self, snap: MapSnapshot) -> _State:
         rs: _ReplayState = snap.replay_state

@@ -24,7 +24,8 @@ Scene tree (odom frame, z up, floor at z = 0):
   up to 16 m across; drawn 25 mm wide)
 - ``/map/chunk_<i>_<j>_<k>/p<n>`` (per browser): the chunk's voxels in a few point clouds
 - ``/gamma/readings_<n>``: each reading as a short segment along the boresight, log colour scale
-- ``/gamma/source``: the estimate, with its 2-sigma ellipsoid and a label
+- ``/gamma/source_<j>``, ``/gamma/region_<j>``: each estimated source, with its 2-sigma ellipsoid, a
+  label and its 95 % region; ``/gamma/dose``: the modelled dose rate on the map's points
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ COM_RGB = (255, 230, 40)
 TRAIL_BLOCK = 256
 GAMMA_BLOCK = 256
 GAMMA_SEGMENT_M = 0.25
+DOSE_RANGE_USV_H = (0.1, 1.0e4)  # the dose layer's log colour scale (H*(10) rate)
 POINT_SIZE_RANGE_M = (0.005, 0.06)
 LAYER_ROOTS = {"map": MAP_ROOT, "scans": "/scans", "trail": "/trail", "gamma": "/gamma", "overlays": "/robot/overlay"}
 
@@ -124,6 +126,7 @@ class SceneView:
         self._gamma_drawn = 0
         self._gamma_blocks: list = []
         self._estimate_seq = 0
+        self._sources_drawn = 0
         self._scan_stamps: dict[str, float] = {}
         self._scan_nodes: dict[str, object] = {}
         self.goal_node = None
@@ -251,10 +254,8 @@ class SceneView:
         self._gamma_blocks = []
         self._gamma_drawn = 0
         self._estimate_seq = 0
-        for name in ("/gamma/source", "/gamma/region"):
-            h = self.scene.get_handle_by_name(name)
-            if h is not None:
-                h.remove()
+        self._remove_sources(0)
+        self._remove_nodes(("/gamma/dose",))
 
     # -- scans and map --------------------------------------------------------------------------
 
@@ -315,18 +316,40 @@ class SceneView:
         if est is None or seq == self._estimate_seq:
             return
         self._estimate_seq = seq
-        p = tuple(float(v) for v in est.position)
-        std = np.maximum(np.asarray(est.std_xyz, dtype=np.float64), 0.01)
-        self.scene.add_icosphere("/gamma/source", radius=0.05, color=(255, 40, 40), position=p, cast_shadow=False)
-        self.scene.add_icosphere("/gamma/source/sigma", radius=1.0, scale=tuple(2.0 * std), color=(255, 60, 60),
-                                 opacity=0.22, cast_shadow=False, receive_shadow=False)
-        self.scene.add_label("/gamma/source/label", f"source {_activity(est.activity_bq)}  ±{2 * std.max():.2f} m (2σ)",
-                             position=(0.0, 0.0, 0.12), anchor="bottom-center")
-        region = getattr(est, "region_points", None)
-        if region is not None and len(region) > 0:
-            self.scene.add_point_cloud("/gamma/region", np.asarray(region, dtype=np.float32), (255, 80, 80),
-                                       point_size=0.03, point_shape="circle", precision="float32",
-                                       point_shading="flat")
+        # one node tree per source, /gamma/source_<j> and /gamma/region_<j>; the ones past the count go
+        for j, src in enumerate(est.sources):
+            p = tuple(float(v) for v in src.position)
+            std = np.maximum(np.asarray(src.std_xyz, dtype=np.float64), 0.01)
+            node = f"/gamma/source_{j}"
+            self.scene.add_icosphere(node, radius=0.05, color=(255, 40, 40), position=p, cast_shadow=False)
+            self.scene.add_icosphere(f"{node}/sigma", radius=1.0, scale=tuple(2.0 * std), color=(255, 60, 60),
+                                     opacity=0.22, cast_shadow=False, receive_shadow=False)
+            self.scene.add_label(f"{node}/label", f"source {j + 1}: {_activity(src.activity_bq)}  "
+                                 f"±{2 * std.max():.2f} m (2σ)" + ("" if est.attenuation else " (free space)"),
+                                 position=(0.0, 0.0, 0.12), anchor="bottom-center")
+            if len(src.region_points) > 0:
+                self.scene.add_point_cloud(f"/gamma/region_{j}", np.asarray(src.region_points, dtype=np.float32),
+                                           (255, 80, 80), point_size=0.03, point_shape="circle",
+                                           precision="float32", point_shading="flat")
+        self._remove_sources(len(est.sources))
+        if est.dose_points is not None and len(est.dose_points) > 0:
+            self.scene.add_point_cloud("/gamma/dose", np.asarray(est.dose_points, dtype=np.float32),
+                                       log_colours(est.dose_usv_h, *DOSE_RANGE_USV_H), point_size=0.04,
+                                       precision="float32", point_shading="flat")
+        else:
+            self._remove_nodes(("/gamma/dose",))
+
+    def _remove_sources(self, keep: int) -> None:
+        while self._sources_drawn > keep:
+            self._sources_drawn -= 1
+            self._remove_nodes((f"/gamma/source_{self._sources_drawn}", f"/gamma/region_{self._sources_drawn}"))
+        self._sources_drawn = keep
+
+    def _remove_nodes(self, names: tuple[str, ...]) -> None:
+        for name in names:
+            h = self.scene.get_handle_by_name(name)
+            if h is not None:
+                h.remove()
 
     # -- goal marker ----------------------------------------------------------------------------
 

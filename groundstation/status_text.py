@@ -14,7 +14,7 @@ import numpy as np
 
 from groundstation.escaping import html_text, md_text
 from groundstation.link import Snapshot
-from groundstation.mapping.gamma import SourceEstimate
+from groundstation.mapping.gamma_sources import SourcesEstimate
 from groundstation.recording.writer import RecordingHealth
 
 DOT = '<span style="color:{c};font-size:1.1em">&#9679;</span>'
@@ -43,6 +43,17 @@ def recording_text(h: RecordingHealth) -> str:
             f"flushed {h.last_flush_age_s:.1f} s ago")
 
 
+LOCALIZATION_COLOURS = {"tracking": "#8ce99a", "odometry": "#ffd43b", "lost": "#ff8787"}
+
+
+def pose_text(st: Any) -> str:
+    """The pose source and, where the robot localizes itself, how well: the operator sees it lost."""
+    if not st.localization:
+        return st.pose_source or "–"
+    return (f"{st.pose_source} · localization {st.localization} · match {st.match_fitness:.0%} · "
+            f"±{st.pose_std_m * 100:.1f} cm ±{math.degrees(st.pose_std_rad):.1f}°")
+
+
 def status_html(snap: Snapshot, drawn: dict[str, float], *, pilot: int | None, replay: Any | None = None,
                 recording: RecordingHealth | None = None) -> str:
     """The panel's status lines: link, mode, legs and pilot, the last command's outcome; a
@@ -54,6 +65,8 @@ def status_html(snap: Snapshot, drawn: dict[str, float], *, pilot: int | None, r
     else:
         stop = STOP_BADGE if st.estop else ""
         line2 = f"{stop}mode <b>{html_text(st.mode)}</b> · battery {st.battery_v:.1f} V · loop {st.loop_hz:.0f} Hz"
+        colour = LOCALIZATION_COLOURS.get(st.localization, "#adb5bd")
+        line2 += f'<br><span style="color:{colour}">pose {html_text(pose_text(st))}</span>'
     line3 = f"drawn legs {legs} · " + ("recorded mission: no robot to command" if replay is not None else
                                        f"pilot {'client ' + str(pilot) if pilot is not None else 'none'}")
     assist = ""
@@ -82,7 +95,7 @@ def detail_markdown(snap: Snapshot, map_view: Any, chunks: Any, recording: Recor
     if st is not None:
         rows += [
             ("mode", f"{md_text(st.mode)}{' (software stop latched)' if st.estop else ''}"),
-            ("pose source", md_text(st.pose_source) if st.pose_source else "–"),
+            ("pose", md_text(pose_text(st))),
             ("port transit", "on" if st.port_transit else "off"),
             ("GSI · margin · width", f"{st.gsi:.3f} · {st.support_margin_m * 1000:.0f} mm · "
                                      f"{st.footprint_width_m * 1000:.0f} mm"),
@@ -112,10 +125,17 @@ def detail_markdown(snap: Snapshot, map_view: Any, chunks: Any, recording: Recor
     return detail
 
 
-def estimate_text(est: SourceEstimate | None) -> str:
+def estimate_text(est: SourcesEstimate | None) -> str:
+    """The sources, strongest first, with their 2-sigma extent; whether rays were attenuated."""
     if est is None:
         return " · no source estimate yet"
-    p = est.position
-    std = np.asarray(est.std_xyz)
-    return (f" · source at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m ± {2 * float(std.max()):.2f} m (2σ), "
-            f"{est.activity_bq / 1e6:.2f} MBq, from {est.n_readings} readings")
+    free = "" if est.attenuation else " · free space (no site model: shielded sources read weak)"
+    if not est.sources:
+        return f" · no source above background in {est.n_readings} readings{free}"
+    parts = []
+    for src in est.sources:
+        p, std = src.position, np.asarray(src.std_xyz)
+        parts.append(f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m ± {2 * float(std.max()):.2f} m (2σ), "
+                     f"{src.activity_bq / 1e6:.2f} MBq")
+    noun = "source" if len(parts) == 1 else f"{len(parts)} sources"
+    return f" · {noun} at " + "; ".join(parts) + f", from {est.n_readings} readings{free}"

@@ -16,9 +16,12 @@ from simulated_mission import record_simulated_mission
 
 from groundstation.export import MAP_TOPICS, rebuild_map
 from groundstation.map_worker import MapWorker
+from groundstation.mapping import mission_map as mm
 from groundstation.mapping.mission_map import MapConfig, MissionMap
+from groundstation.mapping.scans import decode_laser_scan
 from groundstation.recording.reader import inspect, read_messages
 from robot_agent.wire import messages as m
+from robot_agent.wire.messages import WireError
 
 pytestmark = pytest.mark.timeout(300)
 MIRRAX = str(Path(sys.executable).with_name("mirrax"))
@@ -69,7 +72,7 @@ def test_the_live_worker_builds_the_same_map(desc, mission):
             if name in MAP_TOPICS:
                 worker.add_message(name, m.decode(rec.data, rec.msgtype))
         deadline = time.monotonic() + 60.0
-        while (st := worker.stats).scans_placed + st.scans_unplaced < live.stats.scans_in:
+        while (st := worker.stats).scans_placed + st.scans_unplaced + st.scans_outside_sweeps < live.stats.scans_in:
             assert time.monotonic() < deadline, st
             time.sleep(0.05)
         built = worker.snapshot()
@@ -154,3 +157,84 @@ def test_bad_input_is_one_line(tmp_path, mission):
         r = subprocess.run([MIRRAX, "export", *args], capture_output=True, text=True, timeout=120)
         assert r.returncode != 0 and needle in r.stderr, (args, r.stderr)
         assert len([ln for ln in r.stderr.splitlines() if ln.startswith("mirrax export")]) == 1
+
+
+def voxel_contents(mission_map: MissionMap) -> dict[tuple[int, int, int], tuple[int, float]]:
+    """{voxel: (hits, max value)} of the whole map (value -1: none; rates are never negative)."""
+    vm, out = mission_map.voxels, {}
+    for key in vm.chunk_keys():
+        vals = vm.chunk_values(key)
+        for i, (idx, n) in enumerate(zip(vm.chunk_indices(key).tolist(), vm.chunk_counts(key).tolist())):
+            out[tuple(idx)] = (n, -1.0 if vals is None or np.isnan(vals[i]) else float(vals[i]))  # -1: none
+    return out
+
+
+def build_from_file(desc, path, batched: bool, **config) -> MissionMap:
+    """The mission's messages through rosbags and add_message, one at a time as review feeds them."""
+    built = MissionMap(desc, MapConfig(**config))
+    built.batch_inserts(batched)
+    for rec in read_messages(path):
+        name = rec.topic.rsplit("/", 1)[-1]
+        if name in MAP_TOPICS:
+            built.add_message(name, m.decode(rec.data, rec.msgtype))
+            if name == "odom":
+                built.insert_ready_scans()
+    built.insert_ready_scans(final=True)
+    built.batch_inserts(False)
+    return built
+
+
+def test_batched_rebuild_equals_one_scan_at_a_time(desc, mission, monkeypatch):
+    """The export (its scan decoder, batched inserts) gives the voxels, hit counts and values that
+    one insert a scan gives, also when the batch fills up many times, and falls back to one a
+    scan where an eviction could happen."""
+    path, live, _ = mission
+    one = build_from_file(desc, path, False)
+    ref = voxel_contents(one)
+    values = np.array([v for _, v in ref.values()])
+    assert len(ref) > 20_000 and (values > 0).sum() > 1_000  # gamma values landed too
+    assert ref.keys() == voxel_contents(live).keys()  # live (before CDR's float32 angles): same voxels
+    rebuilt = rebuild_map(desc, path).mission_map
+    assert voxel_contents(rebuilt) == ref
+    assert rebuilt.stats.voxels == len(one.voxels) and rebuilt.stats.scans_placed == one.stats.scans_placed
+    monkeypatch.setattr(mm, "BATCH_POINTS", 5_000)  # a flush every few scans
+    assert voxel_contents(rebuild_map(desc, path).mission_map) == ref
+
+    # a map too small for the mission: evictions, so each scan must go in on its own, in order
+    small = {b: build_from_file(desc, path, b, max_voxels=len(ref) // 3) for b in (False, True)}
+    assert small[False].voxels.evicted_voxels > 0
+    assert small[True].voxels.evicted_voxels == small[False].voxels.evicted_voxels
+    assert voxel_contents(small[True]) == voxel_contents(small[False])
+    assert small[True].voxels.chunk_keys() == small[False].voxels.chunk_keys()  # the same eviction order
+
+
+def test_scan_decoder_reads_what_rosbags_reads(mission):
+    path, _, _ = mission
+    n = 0
+    for rec in read_messages(path):
+        if rec.msgtype != "sensor_msgs/msg/LaserScan":
+            continue
+        fast, slow = decode_laser_scan(rec.data), m.decode(rec.data, rec.msgtype)
+        assert fast.stamp_s == m.header_stamp_s(slow) and fast.frame_id == slow.header.frame_id
+        assert (fast.angle_min, fast.angle_increment, fast.range_min, fast.range_max) == (
+            slow.angle_min, slow.angle_increment, slow.range_min, slow.range_max)
+        assert fast.ranges.dtype == np.float32 and np.array_equal(fast.ranges, slow.ranges, equal_nan=True)
+        n += 1
+    assert n > 500  # both LiDARs, the whole mission
+
+
+@pytest.mark.parametrize("frame_id", ["", "a", "ab", "abc", "lidar_top", "lidar_front"])
+@pytest.mark.parametrize("little_endian", [True, False])
+def test_scan_decoder_alignment_byte_order_and_damage(frame_id, little_endian):
+    ranges = np.array([0.5, np.inf, -np.inf, np.nan, 12.25], dtype=np.float32)
+    for r, inten in ((ranges, [1.0, 2.0, 3.0, 4.0, 5.0]), (ranges[:0], None)):
+        msg = m.laser_scan(1234.5678, frame_id, -1.5, 0.25, r, 0.1, 30.0, scan_time=0.025, intensities=inten)
+        data = bytes(m.typestore().serialize_cdr(msg, "sensor_msgs/msg/LaserScan", little_endian=little_endian))
+        fast, slow = decode_laser_scan(data), m.decode(data, "sensor_msgs/msg/LaserScan")
+        assert fast.frame_id == frame_id and fast.stamp_s == m.header_stamp_s(slow)
+        assert (fast.angle_min, fast.angle_increment, fast.range_min, fast.range_max) == (
+            slow.angle_min, slow.angle_increment, slow.range_min, slow.range_max) == (-1.5, 0.25, np.float32(0.1), 30.0)
+        assert np.array_equal(fast.ranges, r, equal_nan=True) and fast.ranges.dtype == np.float32
+        for cut in (3, 10, len(data) - 4 * max(len(r), 1) - 1):  # truncated: header, frame_id, ranges
+            with pytest.raises(WireError):
+                decode_laser_scan(data[:cut])

@@ -16,8 +16,14 @@ dead-time corrected counts / live time (counts/s).
   the messages came in. Live (``now`` given), a scan gives up waiting after ``POSE_WAIT_S`` and
   is placed with what there is; offline (no ``now``) it waits until ``final``;
 - :meth:`~MissionMap.update_estimate`: the source estimate, now and then (``estimate_period_s``,
-  and only when new readings came). :meth:`~MissionMap.begin_estimate` and
+  and only when new readings came): several sources, attenuated through the site model when one
+  is given (groundstation.mapping.gamma_sources), with the dose-rate layer on a thinned set of the
+  map's points (groundstation.mapping.dose). :meth:`~MissionMap.begin_estimate` and
   :meth:`~MissionMap.finish_estimate` split it for a caller that runs the slow middle elsewhere.
+
+Stop-and-scan (groundstation.mapping.sweeps): a top scan enters the voxel map only if its stamp
+lies in a sweep the robot's status marked (RobotStatus.sweeping); one taken on the move is still
+the live scan shown, and is counted in ``scans_outside_sweeps``. The front LiDAR's scans all go in.
 
 The top LiDAR's points carry the gamma rate seen looking at them (the "gamma" colouring): the
 reading nearest the scan's stamp, for the points inside the collimator's cone. A map pickles
@@ -34,9 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.mapping.gamma import GammaArrays, GammaLayer, GammaReading, SourceEstimate, SourceEstimator
+from groundstation.mapping.dose import surface_sample
+from groundstation.mapping.gamma import GammaArrays, GammaLayer, GammaReading
+from groundstation.mapping.gamma_sources import SourcesEstimate, SourcesEstimator
 from groundstation.mapping.poses import PoseBuffer
 from groundstation.mapping.scans import scan_points
+from groundstation.mapping.sweeps import SweepTimeline
 from groundstation.mapping.voxels import ChunkKey, VoxelMap
 from robot_agent.description import RobotDescription
 from robot_agent.wire import messages as m
@@ -46,6 +55,7 @@ SCAN_FRAMES = {"scan_front": "lidar_front", "scan_top": "lidar_top"}
 POSE_WAIT_S = 0.3
 MIN_ESTIMATE_READINGS = 10
 GAMMA_MATCH_S = 0.5  # a scan takes the rate of the reading nearest its stamp, if this close
+BATCH_POINTS = 1 << 20  # offline, scans go into the voxel map this many points at a time
 
 
 @dataclass(frozen=True)
@@ -79,6 +89,7 @@ class MapStats:
     scans_placed: int = 0
     scans_dropped: int = 0  # the queue was full: the oldest went
     scans_unplaced: int = 0  # no pose at the scan's stamp
+    scans_outside_sweeps: int = 0  # top scans taken outside a stop-and-scan sweep: not in the 3D map
     points_in: int = 0
     gamma_readings: int = 0
     queue_len: int = 0  # scans waiting for their pose
@@ -120,15 +131,18 @@ class EstimateJob:
     """One source estimate's inputs, copied out of the map, so that it can run away from it (the
     live worker runs it outside its lock: it takes 0.1-0.5 s). :meth:`run` fills ``result``."""
 
-    estimator: SourceEstimator
+    estimator: SourcesEstimator
     readings: GammaArrays
     bounds: tuple[np.ndarray, np.ndarray] | None
-    result: SourceEstimate | None = None
+    surface: np.ndarray | None = None  # map points for the dose-rate layer
+    result: SourcesEstimate | None = None
     elapsed_s: float = 0.0
 
     def run(self) -> EstimateJob:
         t0 = time.perf_counter()
         self.result = self.estimator.estimate(self.readings, _Bounds(self.bounds))
+        if self.result is not None and self.result.sources and self.surface is not None and len(self.surface):
+            self.result = self.estimator.with_dose(self.result, self.surface)
         self.elapsed_s = time.perf_counter() - t0
         return self
 
@@ -136,22 +150,27 @@ class EstimateJob:
 class MissionMap:
     """Poses, the voxel map, the gamma layer and the source estimate of one mission (module doc)."""
 
-    def __init__(self, desc: RobotDescription, config: MapConfig | None = None) -> None:
+    def __init__(self, desc: RobotDescription, config: MapConfig | None = None, site: Any | None = None) -> None:
+        """``site``: the site model the gamma estimate attenuates through
+        (groundstation.mapping.attenuation.SiteModel); None: free space."""
         self.desc = desc
         self.config = config or MapConfig()
         c = self.config
         self.poses = PoseBuffer(desc, horizon_s=c.pose_horizon_s)
         self.voxels = VoxelMap(voxel_size=c.voxel_size, chunk_size=c.chunk_size, max_voxels=c.max_voxels)
         self.gamma = GammaLayer(capacity=c.gamma_capacity)
-        self.estimator = SourceEstimator(desc)
+        self.estimator = SourcesEstimator(desc, site)
         self.track = GammaTrack()
-        self.estimate: SourceEstimate | None = None
+        self.estimate: SourcesEstimate | None = None
         self.estimate_seq = 0  # bumped on every new estimate
         self.stats = MapStats()
         self.live_scans: dict[str, LiveScan] = {}  # the latest placed scan of each LiDAR
+        self.sweeps = SweepTimeline()  # when the top LiDAR's scans may enter the 3D map
         self._pending: deque[PendingScan] = deque()
         self._recent_gamma: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque(maxlen=20)
         self._scan_times: deque[float] = deque(maxlen=200)
+        self._batch: tuple[list, list] | None = None  # placed scans waiting (batch_inserts): with values, without
+        self._batch_points = 0
         self._readings_at_estimate = 0
         self._last_estimate = -math.inf
         self._cone_cos = float(np.cos(np.radians(desc.sensors.gamma.collimator_fwhm_deg / 2)))
@@ -173,6 +192,8 @@ class MissionMap:
                                       math.inf if arrived is None else arrived))
         elif topic == "gamma":
             self.add_gamma(m.read_gamma_counts(msg))
+        elif topic == "status" and getattr(msg, "sweeping", None) is not None:
+            self.sweeps.note(m.header_stamp_s(msg), bool(msg.sweeping))
 
     def add_odom(self, stamp: float, x: float, y: float, theta: float) -> None:
         self.poses.add_odom(stamp, x, y, theta)
@@ -221,17 +242,57 @@ class MissionMap:
             return True
         pts = scan_points(scan.ranges, scan.angle_min, scan.angle_increment, pose,
                           range_min=scan.range_min, range_max=scan.range_max)
-        values = self._gamma_values(scan, pts) if scan.topic == "scan_top" else None
-        self.voxels.insert(pts, values)
         self.live_scans[scan.topic] = LiveScan(scan.topic, scan.stamp, pts.astype(np.float32))
         st = self.stats
-        st.voxels = len(self.voxels)
-        st.memory_bytes = int(self.voxels.memory_bytes())
+        if scan.topic == "scan_top" and not self.sweeps.covers(scan.stamp):
+            st.scans_outside_sweeps += 1  # shown live, not mapped: taken outside a stationary sweep
+            return True
+        values = self._gamma_values(scan, pts) if scan.topic == "scan_top" else None
+        self._map_points(pts, values)
         st.scans_placed += 1
         st.points_in += len(pts)
         self._scan_times.append(time.perf_counter() - t0)
-        st.worker_ms = 1e3 * float(np.mean(self._scan_times))
+        st.worker_ms = 1e3 * sum(self._scan_times) / len(self._scan_times)  # np.mean: 20x the cost
         return True
+
+    def batch_inserts(self, on: bool) -> None:
+        """Offline (export, rebuild): with ``on``, placed scans gather and go into the voxel map
+        many at a time, one VoxelMap.insert of up to BATCH_POINTS points (several times faster
+        than one a scan); ``False`` puts in what waits and stops. Read the voxels only after."""
+        if not on:
+            self._flush_batch()
+        self._batch = ([], []) if on else None
+
+    def _map_points(self, pts: np.ndarray, values: np.ndarray | None) -> None:
+        # Batched while the points waiting cannot reach max_voxels: then no insert evicts, and
+        # the voxels, hit counts and max values are those of one insert a scan (sums and maxima
+        # do not depend on the order). Scans with and without values go in apart, so that a
+        # chunk gets a value array exactly when one a scan would have given it one.
+        batch = self._batch
+        if batch is not None:
+            if len(self.voxels) + self._batch_points + len(pts) <= self.voxels.max_voxels:
+                batch[values is None].append((pts, values))
+                self._batch_points += len(pts)
+                if self._batch_points >= BATCH_POINTS:
+                    self._flush_batch()
+                return
+            self._flush_batch()
+        self.voxels.insert(pts, values)
+        self.stats.voxels = len(self.voxels)
+        self.stats.memory_bytes = int(self.voxels.memory_bytes())
+
+    def _flush_batch(self) -> None:
+        batch = self._batch
+        if batch is None or not self._batch_points:
+            return
+        for group in batch:
+            if group:
+                vals = None if group[0][1] is None else np.concatenate([v for _, v in group])
+                self.voxels.insert(np.concatenate([p for p, _ in group]), vals)
+                group.clear()
+        self._batch_points = 0
+        self.stats.voxels = len(self.voxels)
+        self.stats.memory_bytes = int(self.voxels.memory_bytes())
 
     def insert_ready_scans(self, now: float | None = None, *, final: bool = False) -> int:
         """Place every waiting scan that :meth:`insert_next_scan` would, in order; how many went.
@@ -271,7 +332,7 @@ class MissionMap:
             return None
         self._last_estimate = now
         self._readings_at_estimate = n
-        return EstimateJob(self.estimator, self.gamma.arrays(), self.voxels.bounds())
+        return EstimateJob(self.estimator, self.gamma.arrays(), self.voxels.bounds(), surface_sample(self.voxels))
 
     def finish_estimate(self, job: EstimateJob) -> bool:
         """Take a job's result; True if it gave an estimate (which replaces the last)."""

@@ -1,5 +1,8 @@
 """``mirrax export FILE``: the point cloud (PLY/PCD) and the gamma readings (CSV) of a mission.
 
+The source estimate attenuates its rays through a site model: the world file given by --world
+(default the sealed cell, where the simulated robot runs), or none with --no-world.
+
 A file part of which could not be read is still exported from what was kept; the command then exits
 non-zero with one line saying how many messages were kept and lost (a truncated tail alone is not a
 loss: it exits 0 with a note).
@@ -24,6 +27,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--remove-outliers", action="store_true", help="statistical outlier removal (open3d)")
     p.add_argument("--gamma", type=Path, default=None, metavar="OUT.csv",
                    help="every gamma reading and the source estimate")
+    p.add_argument("--dose", type=Path, default=None, metavar="OUT.csv",
+                   help="the modelled dose rate (uSv/h) at every map point, from the source estimate")
+    p.add_argument("--world", type=Path, default=None, metavar="FILE",
+                   help="site model for the gamma estimate's attenuation: world file, folder or name in "
+                        "assets/worlds (default: the sealed cell, the simulated robot's)")
+    p.add_argument("--no-world", action="store_true",
+                   help="estimate sources in free space (no site model: shielded sources read weak)")
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
     p.set_defaults(func=run)
 
@@ -36,13 +46,14 @@ def run(args: argparse.Namespace) -> int:
         rebuild_map,
         source_estimate,
         write_cloud,
+        write_dose_csv,
         write_gamma_csv,
     )
     from groundstation.recording.reader import MissionFileError
     from robot_agent.description import DescriptionError, load_description
 
-    if args.cloud is None and args.gamma is None:
-        raise CommandError("nothing to export: give --cloud OUT.ply|OUT.pcd and/or --gamma OUT.csv")
+    if args.cloud is None and args.gamma is None and args.dose is None:
+        raise CommandError("nothing to export: give --cloud OUT.ply|OUT.pcd, --gamma OUT.csv and/or --dose OUT.csv")
     if args.cloud is not None and args.cloud.suffix.lower() not in (".ply", ".pcd"):
         raise CommandError(f"--cloud must end in .ply or .pcd, got {args.cloud.name!r}")
     if not args.file.exists():
@@ -51,6 +62,9 @@ def run(args: argparse.Namespace) -> int:
         desc = load_description(args.description)
     except DescriptionError as exc:
         raise CommandError(str(exc)) from None
+    # the world is read before the mission, so a bad --world fails at once
+    wants_sources = args.gamma is not None or args.dose is not None
+    site = site_model(args.world, desc) if wants_sources and not args.no_world else None
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -85,15 +99,32 @@ def run(args: argparse.Namespace) -> int:
             n = write_cloud(args.cloud, pts, vals, args.color, args.remove_outliers)
             print(f"wrote {args.cloud}: {n} points, coloured by {args.color}"
                   + (f" ({len(pts) - n} outliers removed)" if args.remove_outliers else ""))
-        if args.gamma is not None:
-            print("estimating the source ...", file=sys.stderr)
-            estimate = source_estimate(mission_map)
-            n = write_gamma_csv(args.gamma, mission_map, estimate)
-            print(f"wrote {args.gamma}: {n} readings; source estimate "
-                  + ("none" if estimate is None else "at ({:.2f}, {:.2f}, {:.2f}) m".format(*estimate.position)))
+        if args.gamma is not None or args.dose is not None:
+            print("estimating the sources ...", file=sys.stderr)
+            estimate = source_estimate(mission_map, site)
+            found = "none" if estimate is None or not estimate.sources else "; ".join(
+                "{:.2g} Bq at ({:.2f}, {:.2f}, {:.2f}) m".format(e.activity_bq, *e.position) for e in estimate.sources)
+            if args.gamma is not None:
+                n = write_gamma_csv(args.gamma, mission_map, estimate)
+                print(f"wrote {args.gamma}: {n} readings; sources " + found
+                      + ("" if site is not None else " (free space)"))
+            if args.dose is not None:
+                n = write_dose_csv(args.dose, map_arrays(mission_map)[0], estimate, site)
+                print(f"wrote {args.dose}: dose rate at {n} map points")
     except ExportError as exc:
         raise CommandError(str(exc)) from None
     print(f"export took {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if lost is not None:
         raise CommandError(lost)
     return 0
+
+
+def site_model(world: Path | None, desc):
+    """The world's solids and materials as the estimate's site model (groundstation.mapping.attenuation)."""
+    from groundstation.mapping.attenuation import SiteModel
+    from robot_agent.sim.world import load_world  # its WorldError is a ValueError
+
+    try:
+        return SiteModel.from_world(load_world(world, desc))
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None

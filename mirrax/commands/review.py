@@ -21,6 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--voxel-size", type=float, default=0.02, metavar="M", help="map voxel size (default 0.02 m)")
     p.add_argument("--max-voxels", type=int, default=5_000_000, metavar="N", help="map memory bound (default 5000000)")
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
+    p.add_argument("--world", type=Path, default=None, metavar="FILE",
+                   help="the site's solids and materials the gamma estimate attenuates through, as mirrax export "
+                        "(default: the simulated sealed cell)")
+    p.add_argument("--no-world", action="store_true", help="estimate the sources in free space")
     p.set_defaults(func=run)
 
 
@@ -54,6 +58,7 @@ class LoadBars:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mirrax.commands.export import site_model
     from mirrax.commands.station import access_settings, map_config, wait_for_signal
     from robot_agent.description import DescriptionError, load_description
 
@@ -69,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from None
     bars = LoadBars()
     try:
-        replay = open_replay(args.file, desc, map_config=config, progress=bars)
+        replay = open_replay(args.file, desc, map_config=config, progress=bars,
+                             site=None if args.no_world else site_model(args.world, desc))
     except ReviewError as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     finally:

@@ -44,6 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_web_arguments(p)
     add_zenoh_arguments(p, listen_default=False)
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
+    p.add_argument("--world", type=Path, default=None, metavar="FILE",
+                   help="the site's solids and materials (a world file): the gamma estimate attenuates through "
+                        "them (default: none, free space; the demo's station uses the demo's world)")
     p.set_defaults(func=run)
 
 
@@ -84,6 +87,7 @@ def start_station(args: argparse.Namespace, options, desc):
     from groundstation.app import StationApp
     from groundstation.link import RobotLink
     from groundstation.recording.writer import RecordingError, check_destination
+    from mirrax.commands.export import site_model
     from robot_agent.wire.session import SessionError
 
     if not 0 <= args.port <= 65535:
@@ -96,8 +100,13 @@ def start_station(args: argparse.Namespace, options, desc):
     link = RobotLink(options, args.ns, desc)
     # The app subscribes its map to the link's telemetry: made before the link starts, it misses nothing.
     access = access_settings(args, getattr(args, "command", "station"))
+    # The demo's robot is in its world (None: the default cell), so the demo's station knows it;
+    # a station is told with --world, or estimates in free space.
+    demo = getattr(args, "command", "station") == "demo"
+    world = getattr(args, "world", None)
+    site = site_model(world, desc) if demo or world is not None else None
     app = StationApp(desc, link, map_config=map_config(args), host=args.host, port=args.port,
-                     gamepad=not args.no_gamepad, **access)
+                     gamepad=not args.no_gamepad, site=site, **access)
     try:
         link.start(wait_s=math.inf, on_wait=say_waiting)
     except (SessionError, ValueError) as exc:
