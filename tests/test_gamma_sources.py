@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import pickle
-import time
 
 import numpy as np
 import pytest
@@ -203,13 +202,11 @@ def test_activities_satisfy_the_poisson_optimality_conditions(desc, site, cell_r
     assert fitted == pytest.approx(act, rel=1e-4)
 
 
-def test_estimate_time_for_2000_readings(desc, site, cell_readings):
-    estimator = SourcesEstimator(desc, site)
-    t0 = time.perf_counter()
-    est = estimator.estimate(cell_readings, cell_map())
-    elapsed = time.perf_counter() - t0
+def test_the_search_evaluates_a_bounded_number_of_candidates(desc, site, cell_readings):
+    # Its time is bench/bench_gamma_sources.py's; here what bounds it: candidates, not the lattice.
+    est = SourcesEstimator(desc, site).estimate(cell_readings, cell_map())
     assert est is not None and est.n_readings == len(cell_readings) == 1980
-    assert elapsed < 4.0, f"{elapsed:.2f} s"  # ~1 s on an idle core; generous for a shared machine
+    assert est.n_candidates < 20_000, est.n_candidates
 
 
 # ---------------------------------------------------------------------------------------------

@@ -176,12 +176,15 @@ def test_too_few_readings_give_no_source(desc):
     assert SourceEstimator(desc).estimate(layer, room_map()) is None
 
 
-def test_estimate_is_fast_for_2000_readings_over_a_20k_lattice(desc):
+def test_coarse_to_fine_evaluates_a_small_share_of_a_20k_lattice(desc):
+    # What keeps the estimate fast (its time is bench/bench_gamma_sources.py's): few candidates.
     poses = sweep_poses(desc, ring_stops(), pans=56)[:2000]
     layer = simulate(desc, poses, SOURCE, 4e8, seed=4)
     vm = room_map((-3.0, -3.0, 0.0), (7.0, 5.0, 2.5))  # 51 x 41 x 8 lattice points at 0.2 m
     estimator = SourceEstimator(desc)
     lo, hi = estimator.volume(layer.arrays(), vm)
-    assert 15_000 < grid_count(lo, hi, estimator.spacing) <= estimator.max_candidates
-    best = min(estimator.estimate(layer, vm, max_readings=2000).elapsed_s for _ in range(3))
-    assert best < 0.5, f"{best * 1e3:.0f} ms"  # ~0.1-0.2 s on an idle core; generous for a shared machine
+    lattice = grid_count(lo, hi, estimator.spacing)
+    assert 15_000 < lattice <= estimator.max_candidates
+    est = estimator.estimate(layer, vm, max_readings=2000)
+    assert est is not None and np.linalg.norm(est.position - SOURCE) < 0.1
+    assert est.n_candidates < 0.1 * lattice, est.n_candidates

@@ -20,7 +20,7 @@ Path lengths along a segment p0 -> p1 (detector -> candidate), per material:
 - Any other closed solid (the port wall with its hole) goes to open3d's ``list_intersections``
   on the ray p0 + t u: each crossing is an entry (s = -1, the face normal against u) or an exit
   (s = +1), and since the infinite ray ends outside, the fraction of the segment inside is
-  sum_k s_k min(t_k, 1) (as robot_agent.sim.raycast: the simulator's own equation), with the
+  sum_k s_k min(t_k, 1) (robot_agent.model.chords: the simulator's own equation), with the
   crossings a ray through a shared edge reports twice counted once.
 
 Transmission exp(-sum_m mu_m L_m). A segment that starts inside a solid (the detector never
@@ -35,8 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from robot_agent.model.chords import INTERSECTION_KEYS, crossing_fractions
+
 CONVEX_TOL_M = 1e-6  # a vertex this far in front of a face plane still counts as behind it
-_DUPLICATE_T = 1e-7  # two crossings of one solid this close (in units of the segment) are one
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,23 +212,9 @@ class SiteModel:
         rays[:, :3] = p0
         rays[:, 3:] = u
         lx = self._scene.list_intersections(o3d.core.Tensor(rays))
-        out = np.zeros((len(p0), len(self.materials)))
-        splits = lx["ray_splits"].numpy().astype(np.int64)
-        if splits[-1] == 0:
-            return out
-        ray = np.repeat(np.arange(len(p0)), np.diff(splits))
-        geom = lx["geometry_ids"].numpy().astype(np.int64)
-        t = lx["t_hit"].numpy().astype(np.float64)
-        prim = lx["primitive_ids"].numpy().astype(np.int64)
-        normal = self._concave_normals[self._concave_offset[geom] + prim]
-        sign = np.where(np.einsum("ij,ij->i", normal, u[ray]) > 0, 1.0, -1.0)
-        order = np.lexsort((t, sign, geom, ray))
-        ray, geom, t, sign = ray[order], geom[order], t[order], sign[order]
-        keep = np.ones(len(t), dtype=bool)
-        same = (ray[1:] == ray[:-1]) & (geom[1:] == geom[:-1]) & (sign[1:] == sign[:-1])
-        keep[1:] = ~(same & (t[1:] - t[:-1] < _DUPLICATE_T))
-        ray, geom, t, sign = ray[keep], geom[keep], t[keep], sign[keep]
-        frac = sign * np.minimum(t, 1.0) * length[ray]
+        ray, geom, frac = crossing_fractions({k: lx[k].numpy() for k in INTERSECTION_KEYS},
+                                             self._concave_normals, self._concave_offset, u)
+        frac = frac * length[ray]
         nm = len(self.materials)
         flat = np.bincount(ray * nm + self._concave_material[geom], weights=frac, minlength=len(p0) * nm)
         return np.maximum(flat.reshape(len(p0), nm), 0.0)  # float32 round-off can leave -1e-8

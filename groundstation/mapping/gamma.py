@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -234,6 +234,19 @@ class SourceEstimate:
     elapsed_s: float = 0.0
 
 
+@dataclass(frozen=True, slots=True)
+class Descent:
+    """What :meth:`SourceEstimator.descend` found: the best point, and its last level."""
+
+    pos: np.ndarray  # (3,) the best candidate of every level
+    act: float  # its activity
+    log_l: float  # its log L (up to the constant)
+    pts: np.ndarray  # (M, 3) the last level's candidates
+    level_l: np.ndarray  # (M,) their log L
+    h: float  # the last level's spacing
+    truncated: bool  # the last level's 95 % region reached its box's side
+
+
 def grid(lo: np.ndarray, hi: np.ndarray, h: float) -> np.ndarray:
     """(M, 3) points at the multiples of h inside [lo, hi] per axis (the middle where none is)."""
     axes = []
@@ -251,6 +264,37 @@ def grid_count(lo: np.ndarray, hi: np.ndarray, h: float) -> int:
     return n
 
 
+def newton_activities(cp: np.ndarray, npos: np.ndarray, big_g: np.ndarray, bp: float | np.ndarray,
+                      act: np.ndarray, todo: np.ndarray, iterations: int, rtol: float) -> np.ndarray:
+    """Newton steps in A on f(A) = sum_i n_i log(A c_i + b_i) - A G, concave, for the candidates
+    ``todo`` (rows of cp: c at the readings with counts npos; big_g: G; bp: b there, or a scalar),
+    from ``act`` (updated in place and returned). A step to A <= 0 halves A instead; a candidate
+    stops once its step is below rtol max(A, 1)."""
+    for _ in range(iterations):
+        if todo.size == 0:
+            break
+        c = cp[todo]
+        q = c / (act[todo, None] * c + bp)
+        s1 = q @ npos
+        s2 = (q * q) @ npos
+        new = act[todo] + (s1 - big_g[todo]) / np.maximum(s2, 1e-300)
+        new = np.where(new > 0, new, 0.5 * act[todo])  # concave: halve towards 0 instead
+        moved = np.abs(new - act[todo]) > rtol * np.maximum(new, 1.0)
+        act[todo] = new
+        todo = todo[moved]
+    return act
+
+
+def lattice_lookup(keys: np.ndarray, pts: np.ndarray, unit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(key of each point, its index in the sorted ``keys``, indices of the points not there):
+    a cache's look-up of lattice points, keyed by their multiples of ``unit`` (21 bits an axis)."""
+    q = np.rint(pts / unit).astype(np.int64) + (1 << 20)
+    k = (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
+    where = np.searchsorted(keys, k)
+    have = keys[np.minimum(where, keys.size - 1)] == k if keys.size else np.zeros(k.size, bool)
+    return k, where, np.flatnonzero(~have)
+
+
 class _Evaluated:
     """Profile log L at lattice points, each evaluated once: the levels nest (each spacing is a
     power-of-two multiple of ``unit``) and a regrown box overlaps the last one."""
@@ -265,15 +309,8 @@ class _Evaluated:
     def size(self) -> int:
         return int(self.keys.size)
 
-    def _key(self, pts: np.ndarray) -> np.ndarray:
-        q = np.rint(pts / self.unit).astype(np.int64) + (1 << 20)
-        return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
-
     def get(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        k = self._key(pts)
-        pos = np.searchsorted(self.keys, k)
-        have = self.keys[np.minimum(pos, max(self.keys.size - 1, 0))] == k if self.keys.size else np.zeros(k.size, bool)
-        miss = np.flatnonzero(~have)
+        k, pos, miss = lattice_lookup(self.keys, pts, self.unit)
         if miss.size:
             mk, first = np.unique(k[miss], return_index=True)
             ml, ma = self.est.profile(self.a, pts[miss[first]])
@@ -367,19 +404,7 @@ class SourceEstimator:
         act = np.where(live, np.maximum(n_tot - b * float(t.sum()), 0.0) / np.where(live, big_g, 1.0), 0.0)
         act = np.where(slope0 > 0, np.maximum(act, 0.0), 0.0)
         todo = np.flatnonzero(slope0 > 0)
-        for _ in range(self.newton_iterations):
-            if todo.size == 0:
-                break
-            g_t = gp[todo]
-            q = g_t / (act[todo, None] * g_t + b)
-            s1 = q @ npos
-            s2 = (q * q) @ npos
-            step = (s1 - big_g[todo]) / np.maximum(s2, 1e-300)
-            new = act[todo] + step
-            new = np.where(new > 0, new, 0.5 * act[todo])  # concave: halve towards 0 instead
-            moved = np.abs(new - act[todo]) > 1e-9 * np.maximum(new, 1.0)
-            act[todo] = new
-            todo = todo[moved]
+        act = newton_activities(gp, npos, big_g, b, act, todo, self.newton_iterations, 1e-9)
         log_l = np.log(act[:, None] * gp + b) @ npos - act * big_g
         return log_l, act
 
@@ -420,14 +445,13 @@ class SourceEstimator:
             s *= (count / self.max_candidates) ** (1.0 / 3.0) * 1.01
         return s
 
-    # -- the estimate -------------------------------------------------------------------------
-
-    def estimate(self, layer: GammaLayer, voxel_map: Any | None = None,
-                 max_readings: int = 2000) -> SourceEstimate | None:
-        """The best single source from the layer's readings (a GammaLayer, or GammaArrays), or
-        None (module doc). ``voxel_map`` is read for its bounds() only (a VoxelMap, or anything
-        with that method), so it may run outside the map's lock on a copy of the bounds."""
-        t_start = time.perf_counter()
+    def setup(self, layer: GammaLayer | GammaArrays, voxel_map: Any | None, max_readings: int
+              ) -> tuple[GammaArrays, np.ndarray, np.ndarray, float, float, float] | None:
+        """(readings, v_lo, v_hi, s, unit, big) of a search, or None for fewer than min_readings:
+        the readings with live time, reduced to max_readings; the candidate volume; the lattice
+        spacing s; unit = s / 2^k, k the fewest halvings that reach min_spacing (every level's
+        points are multiples of it: the caches' key); level 0's spacing big = S s, S the
+        smallest power of two giving <= coarse_candidates."""
         a = layer.arrays() if isinstance(layer, GammaLayer) else layer
         a = a.select(a.live_time_s > 0)
         if len(a) < self.min_readings:
@@ -435,39 +459,53 @@ class SourceEstimator:
         a = reduce_readings(a, max_readings)
         v_lo, v_hi = self.volume(a, voxel_map)
         s = self.base_spacing(v_lo, v_hi)
-
-        cache = _Evaluated(self, a, s / 2.0 ** max(0, math.ceil(math.log2(s / self.min_spacing) - 1e-9)))
-
-        # Level 0: the lattice at S * s, S the smallest power of two giving <= coarse_candidates.
+        unit = s / 2.0 ** max(0, math.ceil(math.log2(s / self.min_spacing) - 1e-9))
         big = s
         while grid_count(v_lo, v_hi, big) > self.coarse_candidates:
             big *= 2.0
-        pts = grid(v_lo, v_hi, big)
-        log_l, act = cache.get(pts)
-        best_l, best_pos, best_act = float(log_l.max()), pts[np.argmax(log_l)].copy(), float(act[np.argmax(log_l)])
-        h_prev, truncated = big, False
+        return a, v_lo, v_hi, s, unit, big
 
-        # Finer levels, halving the spacing, each in the box around what the last level kept
-        # (2 dL <= coarse_keep above the lattice spacing s, the 95 % region below it) grown by the
-        # last spacing, and grown again if the region reaches a side: down to s, then on down while
-        # the 95 % region has fewer than min_region_points candidates, to min_spacing.
+    def descend(self, evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], v_lo: np.ndarray,
+                v_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray, h0: float, s: float,
+                ref_l: float | None = None) -> Descent:
+        """The coarse-to-fine search (module doc) from the lattice at h0 over [lo, hi] inside the
+        volume [v_lo, v_hi], ``s`` the base spacing; ``evaluate(points)`` gives (log L, A) at each.
+
+        Each finer level halves the spacing over the box around what the last level kept
+        (2 dL <= coarse_keep above s, the 95 % region below it) grown by the last spacing, and
+        grown again (up to twice) if the region reaches a side: down to s, then on down while
+        the 95 % region has fewer than min_region_points candidates, to min_spacing. dL is taken
+        from the best log L so far, or from ``ref_l`` where that is higher (the region of one
+        source of several, against the joint fit)."""
+        pts = grid(lo, hi, h0)
+        log_l, act = evaluate(pts)
+        i = int(np.argmax(log_l))
+        best_l, best_pos, best_act = float(log_l[i]), pts[i].copy(), float(act[i])
+        h_prev, truncated = h0, False
+
+        def ref() -> float:
+            return best_l if ref_l is None else max(ref_l, best_l)
+
         while True:
             h = h_prev / 2.0
-            below = h < s * (1 - 1e-9)
-            if below:
-                n_region = int((2.0 * (best_l - log_l) <= CHI2_3DOF_95).sum())
+            if h < s * (1 - 1e-9):
+                n_region = int((2.0 * (ref() - log_l) <= CHI2_3DOF_95).sum())
                 if n_region >= self.min_region_points or h < self.min_spacing * (1 - 1e-9):
                     break
             threshold = self.coarse_keep if h_prev > s * (1 + 1e-9) else CHI2_3DOF_95
-            keep = 2.0 * (best_l - log_l) <= threshold
+            keep = 2.0 * (ref() - log_l) <= threshold
+            if not keep.any():
+                keep = log_l >= best_l
             lo = np.maximum(pts[keep].min(axis=0) - h_prev, v_lo)
             hi = np.minimum(pts[keep].max(axis=0) + h_prev, v_hi)
             if grid_count(lo, hi, h) > self.max_refine:  # too wide to refine: the last level stands
                 break
             for attempt in range(3):
                 new_pts = grid(lo, hi, h)
-                new_l, new_act = cache.get(new_pts)
-                inside = 2.0 * (max(best_l, float(new_l.max())) - new_l) <= CHI2_3DOF_95
+                new_l, new_act = evaluate(new_pts)
+                inside = 2.0 * (max(ref(), float(new_l.max())) - new_l) <= CHI2_3DOF_95
+                if not inside.any():
+                    inside = new_l >= new_l.max()
                 r_lo, r_hi = new_pts[inside].min(axis=0), new_pts[inside].max(axis=0)
                 edge_lo = (r_lo - h / 2 <= lo) & (lo > v_lo)
                 edge_hi = (r_hi + h / 2 >= hi) & (hi < v_hi)
@@ -482,6 +520,24 @@ class SourceEstimator:
             if float(log_l[i]) >= best_l:
                 best_l, best_pos, best_act = float(log_l[i]), pts[i].copy(), float(act[i])
             h_prev = h
+        return Descent(best_pos, best_act, best_l, pts, log_l, h_prev, truncated)
+
+    # -- the estimate -------------------------------------------------------------------------
+
+    def estimate(self, layer: GammaLayer | GammaArrays, voxel_map: Any | None = None,
+                 max_readings: int = 2000) -> SourceEstimate | None:
+        """The best single source from the layer's readings (a GammaLayer, or GammaArrays), or
+        None (module doc). ``voxel_map`` is read for its bounds() only (a VoxelMap, or anything
+        with that method), so it may run outside the map's lock on a copy of the bounds."""
+        t_start = time.perf_counter()
+        setup = self.setup(layer, voxel_map, max_readings)
+        if setup is None:
+            return None
+        a, v_lo, v_hi, s, unit, big = setup
+        cache = _Evaluated(self, a, unit)
+        d = self.descend(cache.get, v_lo, v_hi, v_lo, v_hi, big, s)
+        best_l, best_pos, best_act, pts, log_l, h_prev = d.log_l, d.pos, d.act, d.pts, d.level_l, d.h
+        truncated = d.truncated
         n_eval = cache.size
 
         significance = 2.0 * (best_l - self.background_log_likelihood(a))

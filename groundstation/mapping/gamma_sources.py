@@ -55,13 +55,13 @@ import numpy as np
 from groundstation.mapping.dose import dose_rates
 from groundstation.mapping.gamma import (
     CHI2_3DOF_95,
+    Descent,
     GammaArrays,
     GammaLayer,
     SourceEstimate,
     SourceEstimator,
-    grid,
-    grid_count,
-    reduce_readings,
+    lattice_lookup,
+    newton_activities,
 )
 from robot_agent.description import RobotDescription
 from robot_agent.model.detector import response
@@ -132,18 +132,9 @@ class _Model:
             g *= tr
         return g
 
-    def _key(self, pts: np.ndarray) -> np.ndarray:
-        q = np.rint(pts / self.unit).astype(np.int64) + (1 << 20)
-        return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
-
     def lattice(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(C at the readings with counts (M, N+), sum_i C_i t_i (M,)) of lattice points, cached."""
-        k = self._key(pts)
-        where = np.searchsorted(self.keys, k)
-        have = np.zeros(k.size, bool)
-        if self.keys.size:
-            have = self.keys[np.minimum(where, self.keys.size - 1)] == k
-        miss = np.flatnonzero(~have)
+        k, where, miss = lattice_lookup(self.keys, pts, self.unit)
         if miss.size:
             mk, first = np.unique(k[miss], return_index=True)
             block = max(1, (1 << 17) // max(len(self.a), 1))
@@ -217,18 +208,7 @@ class SourcesEstimator:
         s2_0 = (cp * cp) @ (npos / (bp * bp))
         act = np.where(live, np.maximum(act, slope0 / np.maximum(s2_0, 1e-300)), 0.0)
         todo = np.flatnonzero(live)
-        for _ in range(self.lattice.newton_iterations + 4):
-            if todo.size == 0:
-                break
-            c = cp[todo]
-            q = c / (act[todo, None] * c + bp)
-            s1 = q @ npos
-            s2 = (q * q) @ npos
-            new = act[todo] + (s1 - big_g[todo]) / np.maximum(s2, 1e-300)
-            new = np.where(new > 0, new, 0.5 * act[todo])  # concave: halve towards 0 instead
-            moved = np.abs(new - act[todo]) > 1e-7 * np.maximum(new, 1.0)
-            act[todo] = new
-            todo = todo[moved]
+        act = newton_activities(cp, npos, big_g, bp, act, todo, self.lattice.newton_iterations + 4, 1e-7)
         log_l = np.log(act[:, None] * cp + bp) @ npos - act * big_g - base_t
         return np.where(live, log_l, base_l), act
 
@@ -277,55 +257,11 @@ class SourcesEstimator:
     # -- searches -----------------------------------------------------------------------------
 
     def _descend(self, m: _Model, base: np.ndarray, v_lo: np.ndarray, v_hi: np.ndarray, lo: np.ndarray,
-                 hi: np.ndarray, h0: float, s: float, ref_l: float | None = None) -> dict[str, Any]:
-        """Coarse-to-fine lattice search for one source given the base (the single estimator's
-        descent): the best point, and the last level (its points, log L, spacing) for the region."""
-        est = self.lattice
-        pts = grid(lo, hi, h0)
-        log_l, act = self._profile(m, *m.lattice(pts), base)
-        i = int(np.argmax(log_l))
-        best_l, best_pos, best_act = float(log_l[i]), pts[i].copy(), float(act[i])
-        h_prev, truncated = h0, False
-
-        def ref() -> float:
-            return best_l if ref_l is None else max(ref_l, best_l)
-
-        while True:
-            h = h_prev / 2.0
-            if h < s * (1 - 1e-9):
-                n_region = int((2.0 * (ref() - log_l) <= CHI2_3DOF_95).sum())
-                if n_region >= est.min_region_points or h < est.min_spacing * (1 - 1e-9):
-                    break
-            threshold = est.coarse_keep if h_prev > s * (1 + 1e-9) else CHI2_3DOF_95
-            keep = 2.0 * (ref() - log_l) <= threshold
-            if not keep.any():
-                keep = log_l >= best_l
-            lo = np.maximum(pts[keep].min(axis=0) - h_prev, v_lo)
-            hi = np.minimum(pts[keep].max(axis=0) + h_prev, v_hi)
-            if grid_count(lo, hi, h) > est.max_refine:
-                break
-            for attempt in range(3):
-                new_pts = grid(lo, hi, h)
-                new_l, new_act = self._profile(m, *m.lattice(new_pts), base)
-                inside = 2.0 * (max(ref(), float(new_l.max())) - new_l) <= CHI2_3DOF_95
-                if not inside.any():
-                    inside = new_l >= new_l.max()
-                r_lo, r_hi = new_pts[inside].min(axis=0), new_pts[inside].max(axis=0)
-                edge_lo = (r_lo - h / 2 <= lo) & (lo > v_lo)
-                edge_hi = (r_hi + h / 2 >= hi) & (hi < v_hi)
-                truncated = bool(edge_lo.any() or edge_hi.any())
-                if not truncated or attempt == 2:
-                    break
-                grow = (r_hi - r_lo) / 2.0 + h_prev
-                lo = np.where(edge_lo, np.maximum(lo - grow, v_lo), lo)
-                hi = np.where(edge_hi, np.minimum(hi + grow, v_hi), hi)
-            pts, log_l, act = new_pts, new_l, new_act
-            i = int(np.argmax(log_l))
-            if float(log_l[i]) >= best_l:
-                best_l, best_pos, best_act = float(log_l[i]), pts[i].copy(), float(act[i])
-            h_prev = h
-        return {"pos": best_pos, "act": best_act, "log_l": best_l, "pts": pts, "level_l": log_l,
-                "h": h_prev, "truncated": truncated}
+                 hi: np.ndarray, h0: float, s: float, ref_l: float | None = None) -> Descent:
+        """Coarse-to-fine lattice search for one source given the base: the single estimator's
+        descent (SourceEstimator.descend) on this model's profile."""
+        return self.lattice.descend(lambda pts: self._profile(m, *m.lattice(pts), base),
+                                    v_lo, v_hi, lo, hi, h0, s, ref_l)
 
     def _polish(self, m: _Model, base: np.ndarray, p: np.ndarray, l_p: float, step: float,
                 v_lo: np.ndarray, v_hi: np.ndarray) -> np.ndarray:
@@ -350,17 +286,11 @@ class SourcesEstimator:
         ``min_readings``; ``voxel_map`` is read for its bounds() only."""
         t_start = time.perf_counter()
         est = self.lattice
-        a = layer.arrays() if isinstance(layer, GammaLayer) else layer
-        a = a.select(a.live_time_s > 0)
-        if len(a) < est.min_readings:
+        setup = est.setup(layer, voxel_map, max_readings)
+        if setup is None:
             return None
-        a = reduce_readings(a, max_readings)
-        v_lo, v_hi = est.volume(a, voxel_map)
-        s = est.base_spacing(v_lo, v_hi)
-        m = _Model(self, a, s / 2.0 ** max(0, math.ceil(math.log2(s / est.min_spacing) - 1e-9)))
-        big = s
-        while grid_count(v_lo, v_hi, big) > est.coarse_candidates:
-            big *= 2.0
+        a, v_lo, v_hi, s, unit, big = setup
+        m = _Model(self, a, unit)
         b = self.background_cps
         n = len(a)
         penalty = PARAMS_PER_SOURCE * math.log(n)
@@ -371,10 +301,10 @@ class SourcesEstimator:
             prev = fits[-1]
             base = b + prev.activities @ prev.columns
             found = self._descend(m, base, v_lo, v_hi, v_lo, v_hi, big, s)
-            if not (found["act"] > 0 and 2.0 * (found["log_l"] - prev.log_l) >= est.min_significance):
+            if not (found.act > 0 and 2.0 * (found.log_l - prev.log_l) >= est.min_significance):
                 break
-            pos = np.vstack((prev.positions, found["pos"]))
-            act = np.append(prev.activities, found["act"])
+            pos = np.vstack((prev.positions, found.pos))
+            act = np.append(prev.activities, found.act)
             fit = self._refine(m, pos, act, v_lo, v_hi, big, s, k)
             if 2.0 * (fit.log_l - prev.log_l) < est.min_significance:
                 break
@@ -407,7 +337,7 @@ class SourcesEstimator:
                 base = self.background_cps + act[others] @ cols[others]
                 if k > 1:
                     found = self._descend(m, base, v_lo, v_hi, v_lo, v_hi, big, s)
-                    cand = found["pos"]
+                    cand = found.pos
                 else:
                     cand = pos[j]
                 cp = m.columns(cand[None, :])
@@ -441,8 +371,8 @@ class SourcesEstimator:
         p = fit.positions[j]
         lo, hi = np.maximum(p - 2 * s, v_lo), np.minimum(p + 2 * s, v_hi)
         found = self._descend(m, base, v_lo, v_hi, lo, hi, s, s, ref_l=fit.log_l)
-        pts, level_l, h = found["pts"], found["level_l"], found["h"]
-        inside = 2.0 * (max(fit.log_l, found["log_l"]) - level_l) <= CHI2_3DOF_95
+        pts, level_l, h = found.pts, found.level_l, found.h
+        inside = 2.0 * (max(fit.log_l, found.log_l) - level_l) <= CHI2_3DOF_95
         region = pts[inside] if inside.any() else p[None, :]
         cov = np.cov(region.T, bias=True).reshape(3, 3) if len(region) > 1 else np.zeros((3, 3))
         cov = cov + np.eye(3) * h * h / 12.0
@@ -474,7 +404,7 @@ class SourcesEstimator:
             background_cps=self.background_cps,
             spacing_m=h,
             n_candidates=m.size,
-            region_truncated=bool(found["truncated"]),
+            region_truncated=bool(found.truncated),
         )
 
 

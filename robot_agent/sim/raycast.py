@@ -13,7 +13,8 @@ outside every solid, the segment's fraction inside a solid is
 (an entry at 0.2 and exit at 0.5 give 0.3; a start inside a solid, with only an exit at 0.3, gives
 0.3; crossings past the segment's end cancel). Times |p1 - p0| that is metres, exact up to the
 float32 of the scene. Crossings of one solid at (almost) the same t with the same sign, which a ray
-through a shared edge can report twice, count once.
+through a shared edge can report twice, count once. The sum is robot_agent.model.chords's (the
+station's site model uses it too).
 """
 
 from __future__ import annotations
@@ -21,10 +22,8 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
+from robot_agent.model.chords import INTERSECTION_KEYS, crossing_fractions
 from robot_agent.sim.world import World
-
-# Two crossings of one solid closer than this (in units of the segment) with the same sign are one.
-_DUPLICATE_T = 1e-7
 
 
 def _rays(origins: np.ndarray, directions: np.ndarray) -> o3d.core.Tensor:
@@ -112,23 +111,8 @@ class Raycaster:
             return out
         idx = np.flatnonzero(live)
         lx = self.scene.list_intersections(_rays(a[idx], seg[idx]), nthreads=self.nthreads)
-        splits = lx["ray_splits"].numpy().astype(np.int64)
-        if splits[-1] == 0:
-            return out
-        ray = np.repeat(np.arange(len(idx)), np.diff(splits))
-        geom = lx["geometry_ids"].numpy().astype(np.int64)
-        t = lx["t_hit"].numpy().astype(np.float64)
-        prim = lx["primitive_ids"].numpy().astype(np.int64)
-        normal = self._normals[self._face_offset[geom] + prim]
-        sign = np.where(np.einsum("ij,ij->i", normal, seg[idx][ray]) > 0, 1.0, -1.0)
-        # drop repeated crossings (same ray, solid and sign at the same t)
-        order = np.lexsort((t, sign, geom, ray))
-        ray, geom, t, sign = ray[order], geom[order], t[order], sign[order]
-        keep = np.ones(len(t), dtype=bool)
-        same = (ray[1:] == ray[:-1]) & (geom[1:] == geom[:-1]) & (sign[1:] == sign[:-1])
-        keep[1:] = ~(same & (t[1:] - t[:-1] < _DUPLICATE_T))
-        ray, geom, t, sign = ray[keep], geom[keep], t[keep], sign[keep]
-        frac = sign * np.minimum(t, 1.0)
+        ray, geom, frac = crossing_fractions({k: lx[k].numpy() for k in INTERSECTION_KEYS},
+                                             self._normals, self._face_offset, seg[idx])
         np.add.at(out, (idx[ray], self.material_index[geom]), frac * length[idx][ray])
         np.maximum(out, 0.0, out=out)  # float32 round-off can leave -1e-8 for a grazing segment
         return out
