@@ -14,9 +14,10 @@ reported and the next source flown.
 
 Figures: each exported point's distance to the nearest surface of the world's solids and floor
 (Open3D RaycastingScene.compute_distance): p50, p95, % beyond 10 cm. Localization: the estimate's
-trajectory error (RMSE, max) against the simulator's true pose where the agent publishes it (a tf
-frame ``base_link_truth``; today it does not), and at the end of every run the resting robot's
-estimate against the truth (ground truth selected as the pose source after the recorder stopped).
+trajectory error (RMSE, max) against the simulator's true pose, which the simulated agent
+publishes on tf as map -> ``base_link_truth`` (robot_agent/agent/telemetry.py), and at the end of
+every run the resting robot's estimate against the truth (ground truth selected as the pose
+source after the recorder stopped).
 The goal for a new source: p95 within 1.1x the ground-truth run's, at most 0.5% beyond 10 cm.
 
 Time scale: the agent's simulated clock is stepped tick by tick whatever the scale, so a scale the

@@ -39,7 +39,7 @@ from robot_agent.wire.status import StatusReport
 ROOT = Path(__file__).resolve().parents[1]
 DEG = math.pi / 180
 BEYOND_M = 0.10  # "points beyond 10 cm"
-# A tf child frame carrying the simulator's true base pose, if the agent publishes one (it does not yet).
+# The tf child frame carrying the simulator's true base pose (map -> base_link_truth, simulation only).
 TRUTH_FRAME = "base_link_truth"
 
 Say = Callable[[str], None]
