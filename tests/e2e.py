@@ -96,6 +96,7 @@ class Robot:
         self.joints: dict[str, float] = {}
         self.status = None
         self.statuses: deque = deque(maxlen=2000)
+        self.status_count = 0  # every status heard (the deque keeps the newest 2000)
         self.bus.subscribe("odom", lambda msg, _r: self._set("odom", msg))
         self.bus.subscribe("joint_states", lambda msg, _r: self._set("joints", m.joint_positions(msg)))
         self.bus.subscribe("status", self._on_status)
@@ -108,6 +109,13 @@ class Robot:
         with self.lock:
             self.status = msg
             self.statuses.append(msg)
+            self.status_count += 1
+
+    def statuses_since(self, count: int) -> list:
+        """The statuses heard after the first ``count`` (at most the newest 2000)."""
+        with self.lock:
+            new = self.status_count - count
+            return list(self.statuses)[-new:] if new > 0 else []
 
     def pose(self) -> tuple[float, float, float] | None:
         with self.lock:

@@ -99,15 +99,14 @@ def fly_transit(pilot, robot) -> tuple[list[str], str, float]:
     """Press "Transit port" and wait for the assist to end: its steps, its last word, the wall time."""
     pilot.get_by_role("tab", name="Drive").click()
     robot.wait_mode("idle")
-    seen_before = len(robot.statuses)
+    seen_before = robot.status_count
     t0 = time.monotonic()
     pilot.get_by_role("button", name=TRANSIT_START, exact=True).click()
     pilot.get_by_role("button", name=TRANSIT_STOP, exact=True).wait_for(timeout=20_000)  # the button ends it now
     pilot.get_by_text("transit_port ▶", exact=False).first.wait_for(timeout=10_000)  # the step, in the status lines
     wait_until(lambda: not robot.status.assist_active, TRANSIT_TIMEOUT_S, "the transit to end")
     wall_s = time.monotonic() - t0
-    with robot.lock:
-        statuses = list(robot.statuses)[seen_before:]
+    statuses = robot.statuses_since(seen_before)  # a long module fills the deque: count, not index
     # from the first status of this transit on (the ones before may still tell of the last one)
     statuses = statuses[next((i for i, st in enumerate(statuses) if st.assist_active), len(statuses)):]
     steps: list[str] = []
