@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from groundstation.mapping.cdr_decode import JOINT_STATE, ODOMETRY, decode_joint_state, decode_odometry
 from groundstation.mapping.colour import GAMMA_SCALE_CPS, height_colours, log_colours
 from groundstation.mapping.dose import dose_rates
 from groundstation.mapping.gamma_sources import SourcesEstimate, SourcesEstimator
@@ -79,30 +80,48 @@ def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
     report = ReadReport(Path(path))
     out = Rebuilt(mission_map, report)
     mission_map.batch_inserts(True)  # many scans a VoxelMap.insert: the same map, faster
+    names: dict[str, str] = {}
+    first = last = None
+    used = bad = 0
     for i, rec in enumerate(read_messages(path, report)):
         if progress is not None and i % 500 == 0:
             progress(i)
-        name = rec.topic.rsplit("/", 1)[-1]
+        name = names.get(rec.topic)
+        if name is None:
+            name = names[rec.topic] = rec.topic.rsplit("/", 1)[-1]
         if name not in MAP_TOPICS:
             continue
+        # The pose and scan messages, most of them, are read straight from their CDR
+        # (cdr_decode.py, scans.py), into what add_message would give the map of them.
         try:
-            if name in SCAN_FRAMES:  # most of the bytes: read straight from the CDR (scans.py)
+            if name in SCAN_FRAMES:
                 scan = decode_laser_scan(rec.data)
                 stamp = scan.stamp_s
                 mission_map.add_scan(PendingScan(name, stamp, scan.ranges, scan.angle_min, scan.angle_increment,
                                                  scan.range_min, scan.range_max))
+            elif name == "odom" and rec.msgtype == ODOMETRY:
+                stamp, x, y, theta = decode_odometry(rec.data)
+                mission_map.add_odom(stamp, x, y, theta)
+            elif name == "joint_states" and rec.msgtype == JOINT_STATE:
+                stamp, positions = decode_joint_state(rec.data)
+                mission_map.add_joints(stamp, positions)
             else:
                 msg = m.decode(rec.data, rec.msgtype)
                 stamp = m.header_stamp_s(msg)
                 mission_map.add_message(name, msg)
         except WireError:
-            out.bad_payloads += 1
+            bad += 1
             continue
-        out.first_stamp = stamp if out.first_stamp is None else min(out.first_stamp, stamp)
-        out.last_stamp = stamp if out.last_stamp is None else max(out.last_stamp, stamp)
-        out.messages_used += 1
+        if first is None:
+            first = last = stamp
+        elif stamp < first:
+            first = stamp
+        elif stamp > last:
+            last = stamp
+        used += 1
         if name == "odom":  # a new pose: scans up to it can be placed
             mission_map.insert_ready_scans()
+    out.first_stamp, out.last_stamp, out.messages_used, out.bad_payloads = first, last, used, bad
     mission_map.insert_ready_scans(final=True)
     mission_map.batch_inserts(False)
     return out

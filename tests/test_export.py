@@ -17,7 +17,9 @@ from simulated_mission import record_simulated_mission
 from groundstation.export import MAP_TOPICS, rebuild_map
 from groundstation.map_worker import MapWorker
 from groundstation.mapping import mission_map as mm
+from groundstation.mapping.cdr_decode import JOINT_STATE, ODOMETRY, decode_joint_state, decode_odometry
 from groundstation.mapping.mission_map import MapConfig, MissionMap
+from groundstation.mapping.poses import JOINT_FIELDS
 from groundstation.mapping.scans import decode_laser_scan
 from groundstation.recording.reader import inspect, read_messages
 from robot_agent.wire import messages as m
@@ -185,9 +187,9 @@ def build_from_file(desc, path, batched: bool, **config) -> MissionMap:
 
 
 def test_batched_rebuild_equals_one_scan_at_a_time(desc, mission, monkeypatch):
-    """The export (its scan decoder, batched inserts) gives the voxels, hit counts and values that
-    one insert a scan gives, also when the batch fills up many times, and falls back to one a
-    scan where an eviction could happen."""
+    """The export (its CDR readers, scans placed many at a time, batched inserts) gives the voxels,
+    hit counts and values that one insert a scan gives, also when the batch fills up many times,
+    and falls back to one a scan where an eviction could happen."""
     path, live, _ = mission
     one = build_from_file(desc, path, False)
     ref = voxel_contents(one)
@@ -197,7 +199,10 @@ def test_batched_rebuild_equals_one_scan_at_a_time(desc, mission, monkeypatch):
     rebuilt = rebuild_map(desc, path).mission_map
     assert voxel_contents(rebuilt) == ref
     assert rebuilt.stats.voxels == len(one.voxels) and rebuilt.stats.scans_placed == one.stats.scans_placed
+    for field in ("scans_outside_sweeps", "scans_unplaced", "points_in", "gamma_readings"):
+        assert getattr(rebuilt.stats, field) == getattr(one.stats, field), field
     monkeypatch.setattr(mm, "BATCH_POINTS", 5_000)  # a flush every few scans
+    monkeypatch.setattr(mm, "DEFER_SCANS", 7)  # scans placed a few at a time, across the sweeps
     assert voxel_contents(rebuild_map(desc, path).mission_map) == ref
 
     # a map too small for the mission: evictions, so each scan must go in on its own, in order
@@ -221,6 +226,27 @@ def test_scan_decoder_reads_what_rosbags_reads(mission):
         assert fast.ranges.dtype == np.float32 and np.array_equal(fast.ranges, slow.ranges, equal_nan=True)
         n += 1
     assert n > 500  # both LiDARs, the whole mission
+
+
+def test_pose_decoders_read_what_rosbags_reads(mission):
+    """The export's Odometry and JointState readers (cdr_decode.py) on the mission's messages,
+    as recorded (little endian) and re-encoded big endian."""
+    path, _, _ = mission
+    n = {ODOMETRY: 0, JOINT_STATE: 0}
+    for rec in read_messages(path):
+        if rec.msgtype not in n:
+            continue
+        slow = m.decode(rec.data, rec.msgtype)
+        big = bytes(m.typestore().serialize_cdr(slow, rec.msgtype, little_endian=False))
+        if rec.msgtype == ODOMETRY:
+            want = (m.header_stamp_s(slow), *m.odometry_to_pose2d(slow))
+            assert decode_odometry(rec.data) == want == decode_odometry(big)
+        else:
+            want = (m.header_stamp_s(slow), m.joint_positions(slow))
+            assert decode_joint_state(rec.data) == want == decode_joint_state(big)
+            assert set(JOINT_FIELDS) <= want[1].keys()
+        n[rec.msgtype] += 1
+    assert min(n.values()) > 1_000  # 50 Hz each, the whole mission
 
 
 @pytest.mark.parametrize("frame_id", ["", "a", "ab", "abc", "lidar_top", "lidar_front"])

@@ -43,8 +43,8 @@ import numpy as np
 from groundstation.mapping.dose import surface_sample
 from groundstation.mapping.gamma import GammaArrays, GammaLayer, GammaReading
 from groundstation.mapping.gamma_sources import SourcesEstimate, SourcesEstimator
-from groundstation.mapping.poses import PoseBuffer
-from groundstation.mapping.scans import scan_points
+from groundstation.mapping.poses import PoseBuffer, sensor_poses
+from groundstation.mapping.scans import place_scans, scan_points
 from groundstation.mapping.sweeps import SweepTimeline
 from groundstation.mapping.voxels import ChunkKey, VoxelMap
 from robot_agent.description import RobotDescription
@@ -56,6 +56,7 @@ POSE_WAIT_S = 0.3
 MIN_ESTIMATE_READINGS = 10
 GAMMA_MATCH_S = 0.5  # a scan takes the rate of the reading nearest its stamp, if this close
 BATCH_POINTS = 1 << 20  # offline, scans go into the voxel map this many points at a time
+DEFER_SCANS = 256  # offline, scans are placed (poses, points) this many at a time
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,7 @@ class MissionMap:
         self._scan_times: deque[float] = deque(maxlen=200)
         self._batch: tuple[list, list] | None = None  # placed scans waiting (batch_inserts): with values, without
         self._batch_points = 0
+        self._deferred: list[tuple[PendingScan, Any, Any]] = []  # offline: (scan, its pose and joints, its reading)
         self._readings_at_estimate = 0
         self._last_estimate = -math.inf
         self._cone_cos = float(np.cos(np.radians(desc.sensors.gamma.collimator_fwhm_deg / 2)))
@@ -236,6 +238,8 @@ class MissionMap:
         t0 = time.perf_counter()
         self._pending.popleft()
         self.stats.queue_len = len(self._pending)
+        if self._batch is not None:
+            return self._defer(scan)
         pose = self.poses.sensor_at(SCAN_FRAMES[scan.topic], scan.stamp)
         if pose is None:
             self.stats.scans_unplaced += 1
@@ -258,10 +262,44 @@ class MissionMap:
     def batch_inserts(self, on: bool) -> None:
         """Offline (export, rebuild): with ``on``, placed scans gather and go into the voxel map
         many at a time, one VoxelMap.insert of up to BATCH_POINTS points (several times faster
-        than one a scan); ``False`` puts in what waits and stops. Read the voxels only after."""
+        than one a scan), and are placed DEFER_SCANS at a time; no live scan is kept (nothing
+        shows one). ``False`` puts in what waits and stops. Read the voxels only after."""
         if not on:
+            self._place_deferred()
             self._flush_batch()
         self._batch = ([], []) if on else None
+
+    def _defer(self, scan: PendingScan) -> bool:
+        # insert_next_scan's decisions, on what the map holds now (poses, sweeps, readings); the
+        # numbers wait for _place_deferred, which makes the same _map_points calls in the same order.
+        state = self.poses.state_at(scan.stamp)
+        if state is None:
+            self.stats.scans_unplaced += 1
+        elif scan.topic == "scan_top" and not self.sweeps.covers(scan.stamp):
+            self.stats.scans_outside_sweeps += 1
+        else:
+            self._deferred.append((scan, state, self._nearest_gamma(scan.stamp) if scan.topic == "scan_top" else None))
+            if len(self._deferred) >= DEFER_SCANS:
+                self._place_deferred()
+        return True
+
+    def _place_deferred(self) -> None:
+        items, self._deferred = self._deferred, []
+        if not items:
+            return
+        t0 = time.perf_counter()
+        poses = np.empty((len(items), 4, 4))
+        for topic, frame in SCAN_FRAMES.items():
+            idx = [i for i, (scan, _, _) in enumerate(items) if scan.topic == topic]
+            if idx:
+                states = [items[i][1] for i in idx]
+                poses[idx] = sensor_poses(self.desc, frame, [p for p, _ in states], [j for _, j in states])
+        st = self.stats
+        for (scan, _, reading), pts in zip(items, place_scans([it[0] for it in items], poses)):
+            self._map_points(pts, self._cone_values(reading, pts) if scan.topic == "scan_top" else None)
+            st.scans_placed += 1
+            st.points_in += len(pts)
+        st.worker_ms = 1e3 * (time.perf_counter() - t0) / len(items)
 
     def _map_points(self, pts: np.ndarray, values: np.ndarray | None) -> None:
         # Batched while the points waiting cannot reach max_voxels: then no insert evicts, and
@@ -306,12 +344,21 @@ class MissionMap:
         """The gamma rate seen when looking at each point: the reading nearest the scan's stamp,
         for the points inside the collimator's cone (half the FWHM off the boresight); NaN for
         the others. The detector sits beside the top LiDAR and looks along its scan plane."""
+        return None if len(pts) == 0 else self._cone_values(self._nearest_gamma(scan.stamp), pts)
+
+    def _nearest_gamma(self, stamp: float) -> tuple[float, np.ndarray, np.ndarray, float] | None:
+        """The recent reading nearest the stamp, if within GAMMA_MATCH_S."""
         recent = self._recent_gamma
-        if not recent or len(pts) == 0:
+        if not recent:
             return None
-        stamp, position, boresight, rate = min(recent, key=lambda r: abs(r[0] - scan.stamp))
-        if abs(stamp - scan.stamp) > GAMMA_MATCH_S:
+        reading = min(recent, key=lambda r: abs(r[0] - stamp))
+        return None if abs(reading[0] - stamp) > GAMMA_MATCH_S else reading
+
+    def _cone_values(self, reading: tuple[float, np.ndarray, np.ndarray, float] | None,
+                     pts: np.ndarray) -> np.ndarray | None:
+        if reading is None or len(pts) == 0:
             return None
+        _, position, boresight, rate = reading
         d = pts - position
         norm = np.linalg.norm(d, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -25,6 +25,7 @@ import bisect
 import math
 from collections import deque
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -179,6 +180,19 @@ class PoseBuffer:
         v0, v1, f = b
         return frames.JointPositions(*(a + f * (c - a) for a, c in zip(v0, v1)))
 
+    def state_at(self, stamp_s: float) -> tuple[tuple[float, float, float], tuple[float, ...]] | None:
+        """((x, y, theta), joints in JOINT_FIELDS order) at the stamp, interpolated as sensor_at
+        does it, or None when either is unknown there: :func:`sensor_poses` of many of them gives
+        what sensor_at gives one at a time."""
+        p = self.pose2d_at(stamp_s)
+        if p is None:
+            return None
+        b = self._joints.bracket(float(stamp_s), self.tolerance_s)
+        if b is None:
+            return None
+        v0, v1, f = b
+        return p, tuple(a + f * (c - a) for a, c in zip(v0, v1))
+
     def sensor_at(self, frame: str, stamp_s: float) -> np.ndarray | None:
         """4x4 T_odom_<frame> at the stamp for frame in SENSOR_FRAMES ("lidar_front",
         "lidar_top", "gamma", also "pan_tilt" and "base_link"), or None when the pose or (for a
@@ -201,3 +215,76 @@ class PoseBuffer:
         else:
             t = frames.gamma_in_base(d, j.arm_lift, j.pan, j.tilt)
         return base @ t
+
+
+# -- many poses at once ----------------------------------------------------------------------------
+# The matrices of robot_agent.model.frames, built for N samples at once. Bit for bit the same:
+# cos and sin come from math (numpy's may differ in the last bit), and np.matmul on stacks runs
+# the same BLAS product per matrix as on one 4x4 (an einsum would sum in another order).
+
+
+def _transforms(n: int, rotations: np.ndarray | None = None, translations: Any = None) -> np.ndarray:
+    t = np.zeros((n, 4, 4))
+    if rotations is None:
+        t[:, (0, 1, 2, 3), (0, 1, 2, 3)] = 1.0
+    else:
+        t[:, :3, :3] = rotations
+        t[:, 3, 3] = 1.0
+    if translations is not None:
+        t[:, :3, 3] = translations
+    return t
+
+
+def _cos_sin(angles: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([math.cos(a) for a in angles]), np.array([math.sin(a) for a in angles])
+
+
+def _rot_z(angles: list[float]) -> np.ndarray:
+    c, s = _cos_sin(angles)
+    r = np.zeros((len(angles), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+def _rot_y(angles: list[float]) -> np.ndarray:
+    c, s = _cos_sin(angles)
+    r = np.zeros((len(angles), 3, 3))
+    r[:, 0, 0], r[:, 0, 2], r[:, 1, 1], r[:, 2, 0], r[:, 2, 2] = c, s, 1.0, -s, c
+    return r
+
+
+def _pan_tilt_in_base(desc: RobotDescription, arm_lift: list[float], pan: list[float], tilt: list[float]) -> np.ndarray:
+    a, n = desc.arm, len(pan)
+    c, s = _cos_sin(arm_lift)
+    tip = np.array(a.pivot) + a.lever_length * np.column_stack((c, np.zeros(n), s))
+    return (_transforms(n, _rot_z(pan), tip) @ frames.transform(None, (0.0, 0.0, a.pan_to_tilt))
+            @ _transforms(n, _rot_y([-t for t in tilt])))
+
+
+def sensor_poses(desc: RobotDescription, frame: str, poses2d: list[tuple[float, float, float]],
+                 joints: list[tuple[float, ...]]) -> np.ndarray:
+    """(N, 4, 4) T_odom_<frame> of N (x, y, theta) and joint tuples (JOINT_FIELDS order, as
+    PoseBuffer.state_at gives them): the matrices sensor_at gives, bit for bit, faster for many."""
+    if frame not in SENSOR_FRAMES:
+        raise ValueError(f"unknown frame {frame!r}; one of {', '.join(SENSOR_FRAMES)}")
+    n = len(poses2d)
+    if n == 0:
+        return np.zeros((0, 4, 4))
+    x, y, theta = zip(*poses2d)
+    base = _transforms(n, _rot_z(list(theta)), np.column_stack((x, y, np.full(n, desc.geometry.wheel_radius))))
+    if frame == "base_link":
+        return base
+    leg_2, arm_lift, pan, tilt = ([j[k] for j in joints] for k in (1, 2, 3, 4))
+    g = desc.geometry
+    if frame == "lidar_front":  # frames.front_lidar_in_base: leg 2's joint, its end, the mount
+        t = (_transforms(n, _rot_z(leg_2), (g.l1, 0.0, 0.0))
+             @ frames.transform(None, (0.0, g.l3 + g.counter_mass_offset, 0.0))
+             @ frames.transform(None, desc.sensors.lidar_front.offset))
+    else:
+        t = _pan_tilt_in_base(desc, arm_lift, pan, tilt)
+        if frame == "lidar_top":
+            up = frames.transform(None, (0.0, 0.0, desc.arm.tilt_to_sensor))
+            t = t @ up @ frames.transform(frames.rot_x(math.pi / 2))
+        elif frame == "gamma":
+            t = t @ frames.transform(None, desc.sensors.gamma.offset)
+    return base @ t

@@ -17,6 +17,7 @@ than placing the scan. It reads what rosbags reads (held against it in tests/tes
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -56,6 +57,32 @@ def scan_points(
     x = d[:, 0] * r
     y = d[:, 1] * r
     return x[:, None] * t[:3, 0] + y[:, None] * t[:3, 1] + t[:3, 3]
+
+
+def place_scans(scans: Sequence[Any], poses: np.ndarray) -> list[np.ndarray]:
+    """:func:`scan_points` of many scans, each with its pose (``poses`` (M, 4, 4) T_odom_sensor),
+    bit for bit; the scans have ``ranges``, ``angle_min``, ``angle_increment``, ``range_min`` and
+    ``range_max`` (floats). The scans of one beam layout are placed as one (M, n) array."""
+    out: list[np.ndarray] = [np.zeros((0, 3))] * len(scans)
+    groups: dict[tuple[int, float, float], list[int]] = {}
+    for i, sc in enumerate(scans):
+        groups.setdefault((len(sc.ranges), float(sc.angle_min), float(sc.angle_increment)), []).append(i)
+    for (n, angle_min, angle_increment), idx in groups.items():
+        r = np.array([scans[i].ranges for i in idx], dtype=np.float64).reshape(len(idx), n)
+        ok = np.isfinite(r)
+        ok &= r >= np.array([float(scans[i].range_min) for i in idx])[:, None]
+        ok &= r <= np.array([float(scans[i].range_max) for i in idx])[:, None]
+        d = beam_directions(n, angle_min, angle_increment)
+        t = poses[idx]
+        with np.errstate(invalid="ignore", over="ignore"):  # the non-finite ranges go, unused
+            x = (d[:, 0] * r)[..., None]
+            y = (d[:, 1] * r)[..., None]
+            # scan_points' sums, in its order, for every beam of every scan
+            pts = x * t[:, None, :3, 0] + y * t[:, None, :3, 1] + t[:, None, :3, 3]
+        kept = pts[ok]
+        for i, part in zip(idx, np.split(kept, np.cumsum(ok.sum(axis=1))[:-1])):
+            out[i] = part
+    return out
 
 
 def scan_message_points(msg: Any, poses: PoseBuffer) -> np.ndarray | None:
