@@ -4,7 +4,8 @@
 its one writer (the live worker, or the review's timeline thread) changes ``map`` holding
 ``lock``, a scan or a message at a time, and the render thread reads through the methods here
 (``chunk`` takes the lock only with a timeout, so the 3D view never waits on the map). The source
-estimate (0.1-0.5 s) runs outside the lock on a copy of its inputs.
+estimate (about 1 s for 2000 readings: several sources, attenuated) runs outside the lock on a
+copy of its inputs.
 
 :class:`MapWorker` is the live station's: Zenoh's callbacks (through the link's telemetry
 listeners) append to a bounded inbox and return; the worker thread moves the inbox into the map,

@@ -130,7 +130,7 @@ class _Bounds:
 @dataclass(slots=True)
 class EstimateJob:
     """One source estimate's inputs, copied out of the map, so that it can run away from it (the
-    live worker runs it outside its lock: it takes 0.1-0.5 s). :meth:`run` fills ``result``."""
+    live worker runs it outside its lock: about 1 s for 2000 readings). :meth:`run` fills ``result``."""
 
     estimator: SourcesEstimator
     readings: GammaArrays
