@@ -64,3 +64,19 @@ def test_top_scans_on_the_move_stay_out_of_the_map(desc, survey):
     # the sweeps are the ones the robot made: each about as long as the pan's 180 deg at 0.6 rad/s
     spans = np.array(timeline.ends) - np.array(timeline.starts[:len(timeline.ends)])
     assert len(spans) >= 1 and np.allclose(spans, math.pi / 0.6, atol=0.1), spans
+
+
+def test_a_slow_estimate_is_run_less_often(desc):
+    """The live map spaces estimates by ESTIMATE_DUTY times the last one's time, so that a 1 s
+    estimate takes at most a fifth of the station's time (its web app and link share the GIL)."""
+    from groundstation.mapping.mission_map import ESTIMATE_DUTY, MapConfig, MissionMap
+    from robot_agent.model.detector import GammaReading
+
+    mm = MissionMap(desc, MapConfig(estimate_period_s=2.0))
+    for i in range(20):
+        mm.add_gamma(GammaReading(float(i), 5, 0.1, 0.1, np.array([0.0, 0.0, 0.2]), np.array([1.0, 0.0, 0.0])))
+    assert mm.begin_estimate(100.0) is not None  # the first is due at once
+    mm.stats.estimate_ms = 1000.0  # it took 1 s
+    mm.add_gamma(GammaReading(21.0, 5, 0.1, 0.1, np.array([0.0, 0.0, 0.2]), np.array([1.0, 0.0, 0.0])))
+    assert mm.begin_estimate(100.0 + 2.5) is None  # past estimate_period_s, not past 5 x 1 s
+    assert mm.begin_estimate(100.0 + ESTIMATE_DUTY * 1.0 + 0.01) is not None

@@ -54,6 +54,7 @@ SCAN_FRAMES = {"scan_front": "lidar_front", "scan_top": "lidar_top"}
 # A live scan whose pose is not known yet (newer than the last odom) waits this long for it (s).
 POSE_WAIT_S = 0.3
 MIN_ESTIMATE_READINGS = 10
+ESTIMATE_DUTY = 5.0  # at least this many times the last estimate's time between two: <= 20% of a core
 GAMMA_MATCH_S = 0.5  # a scan takes the rate of the reading nearest its stamp, if this close
 BATCH_POINTS = 1 << 20  # offline, scans go into the voxel map this many points at a time
 DEFER_SCANS = 256  # offline, scans are placed (poses, points) this many at a time
@@ -372,10 +373,14 @@ class MissionMap:
 
     def begin_estimate(self, now: float, *, force: bool = False) -> EstimateJob | None:
         """The next estimate's inputs, if one is due: MIN_ESTIMATE_READINGS readings, new ones
-        since the last, and ``estimate_period_s`` since it (``force``: due now)."""
+        since the last, and ``estimate_period_s`` since it, or ESTIMATE_DUTY times as long as the
+        last one took if that is longer (``force``: due now). The several-source estimate takes
+        about 1 s: every 2 s it would hold the station's GIL half the time, and its web app and
+        link with it."""
         n = self.stats.gamma_readings
+        period = max(self.config.estimate_period_s, ESTIMATE_DUTY * self.stats.estimate_ms / 1e3)
         if not force and (n < MIN_ESTIMATE_READINGS or n == self._readings_at_estimate
-                          or now - self._last_estimate < self.config.estimate_period_s):
+                          or now - self._last_estimate < period):
             return None
         self._last_estimate = now
         self._readings_at_estimate = n
