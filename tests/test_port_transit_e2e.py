@@ -191,7 +191,11 @@ def test_a_fold_that_turns_the_base_faces_the_port_again_and_passes(desc, world)
     agent, sim = make_agent(desc, world)
     start(agent)
     run_until(agent, "approach")
-    sim.body.x[:3] += [0.019, -0.044, -0.265]  # what the starved fold did to the base
+    # What the starved fold did to the base: the wheels turned it, so odometry saw it as well (an
+    # unseen jump this size is a lost robot, which the localization tests cover).
+    moved = np.array([0.019, -0.044, -0.265])
+    sim.body.x[:3] += moved
+    agent.odometry.x[:3] += moved
     agent.run_for(0.2)
     assert "facing the port again" in status(agent).assist_step, status(agent).assist_step
     steps, touched = fly(agent, sim)
