@@ -216,6 +216,13 @@ class TaggedBrowser:
         self.browser.close()
 
 
+def wait_drawn(page) -> None:
+    """Until the page's main thread has drawn a frame. A page that has just connected is still taking
+    in the scene it was sent (4-12 s for the second of two pages rendering in software on this
+    machine), and a click in that time waits on it, past Playwright's 30 s under load."""
+    page.evaluate("new Promise(done => requestAnimationFrame(() => done(true)))")
+
+
 def open_console(browser, url: str, init_script: str | None = None):
     """A page on the console, once it is connected and its input page is up (as an observer)."""
     context = browser.new_context(viewport={"width": 1100, "height": 720})
@@ -225,6 +232,7 @@ def open_console(browser, url: str, init_script: str | None = None):
     page.goto(url)
     page.get_by_text("connected", exact=False).first.wait_for(timeout=30_000)
     page.frame_locator(INPUT_FRAME).get_by_text("observer", exact=False).first.wait_for(timeout=90_000)
+    wait_drawn(page)
     return page
 
 

@@ -15,7 +15,7 @@ from urllib.parse import urlsplit
 import numpy as np
 import pytest
 from browser_scene import WireTap, decode_frames, map_mismatch
-from e2e import CHROMIUM, CHROMIUM_ARGS, wait_until
+from e2e import CHROMIUM, CHROMIUM_ARGS, wait_drawn, wait_until
 
 from groundstation.views import (
     CHASE_BACK_M,
@@ -219,8 +219,9 @@ class Browser:
 
     def choose(self, label: str, option: str) -> None:
         self.page.bring_to_front()  # a background page's timers are throttled
-        self.page.get_by_role("combobox", name=label).click()
-        self.page.get_by_role("option", name=option, exact=True).click()
+        wait_drawn(self.page)
+        self.page.get_by_role("combobox", name=label).click(timeout=60_000)
+        self.page.get_by_role("option", name=option, exact=True).click(timeout=60_000)
 
 
 @pytest.fixture(scope="module")
@@ -239,6 +240,7 @@ def browsers(station):
                 page = chromium.new_context(viewport={"width": 960, "height": 600}).new_page()
                 page.goto(app.url)
                 page.get_by_text("connected", exact=False).first.wait_for(timeout=60_000)
+                wait_drawn(page)
                 scenes = wait_until(lambda i=i: len(app.scene_view.client_scenes()) == i + 1
                                     and app.scene_view.client_scenes(), 30, f"browser {i + 1} on the station")
                 out.append(Browser(page, scenes[i].client))
