@@ -87,6 +87,23 @@ def test_layer_is_a_bounded_ring_oldest_first():
         layer.add(0.0, 1, 0.1, 0.1, (0, 0, 0), (0, 0, 0))
 
 
+def test_layer_grows_to_its_capacity_keeping_every_reading_then_rings():
+    cap = 3 * GammaLayer.FIRST_ROOM + 5  # room doubles twice, then is cut to the capacity
+    layer = GammaLayer(capacity=cap)
+    assert len(layer._stamps) == GammaLayer.FIRST_ROOM  # nothing reserved up front
+    n = cap + 7
+    for i in range(n):
+        layer.add(float(i), i % 50, 0.1, 0.1, (i, -i, 0), (1.0, 0, 0))
+        if i + 1 == cap:
+            a = layer.arrays()
+            assert len(a) == cap and a.stamps.tolist() == list(range(cap))
+            assert a.positions[:, 1].tolist() == [-i for i in range(cap)]
+    assert len(layer._stamps) == cap and len(layer) == cap and layer.total == n
+    a = layer.arrays()
+    assert a.stamps.tolist() == [float(i) for i in range(7, n)]  # oldest first, the first 7 dropped
+    assert a.counts.tolist() == [i % 50 for i in range(7, n)]
+
+
 def test_reading_from_a_gamma_counts_message(desc):
     t = frames.base_in_odom(desc, 1.0, 2.0, 0.7) @ frames.gamma_in_base(desc, 0.3, -0.4, 0.2)
     q = frames.quaternion_xyzw(t[:3, :3])

@@ -103,20 +103,40 @@ class GammaArrays:
 
 
 class GammaLayer:
-    """The last ``capacity`` gamma readings, in ring buffers (bounded memory)."""
+    """The last ``capacity`` gamma readings, in ring buffers (bounded memory). The buffers grow,
+    doubling, up to ``capacity``: an export keeps room for 55 h of readings, and reserving it
+    up front (100 MB of zeros) cost a 60 s mission's export a tenth of its time."""
+
+    FIRST_ROOM = 4096
 
     def __init__(self, capacity: int = 20_000) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be at least 1, got {capacity}")
         self.capacity = int(capacity)
-        self._stamps = np.zeros(self.capacity)
-        self._counts = np.zeros(self.capacity, dtype=np.int64)
-        self._live = np.zeros(self.capacity)
-        self._interval = np.zeros(self.capacity)
-        self._pos = np.zeros((self.capacity, 3))
-        self._bore = np.zeros((self.capacity, 3))
         self._next = 0  # total appended; the slot of reading j is j % capacity
         self.version = 0
+        self._buffers = self._empty(min(self.capacity, self.FIRST_ROOM))
+
+    @staticmethod
+    def _empty(room: int) -> tuple[np.ndarray, ...]:
+        return (np.zeros(room), np.zeros(room, dtype=np.int64), np.zeros(room), np.zeros(room),
+                np.zeros((room, 3)), np.zeros((room, 3)))
+
+    @property
+    def _buffers(self) -> tuple[np.ndarray, ...]:
+        return self._stamps, self._counts, self._live, self._interval, self._pos, self._bore
+
+    @_buffers.setter
+    def _buffers(self, bufs: tuple[np.ndarray, ...]) -> None:
+        self._stamps, self._counts, self._live, self._interval, self._pos, self._bore = bufs
+
+    def _grow(self) -> None:
+        """Twice the room (at most ``capacity``), the readings so far kept: called when full, before
+        the ring has wrapped, so they are the first ``_next`` slots."""
+        bufs = self._empty(min(self.capacity, 2 * len(self._stamps)))
+        for new, old in zip(bufs, self._buffers, strict=True):
+            new[: self._next] = old[: self._next]
+        self._buffers = bufs
 
     def __len__(self) -> int:
         return min(self._next, self.capacity)
@@ -139,6 +159,8 @@ class GammaLayer:
         nb = float(np.linalg.norm(b))
         if not (nb > 0 and np.all(np.isfinite(p)) and math.isfinite(nb)):
             raise ValueError("a gamma reading needs a finite position and a non-zero boresight")
+        if self._next == len(self._stamps) < self.capacity:
+            self._grow()
         i = self._next % self.capacity
         self._stamps[i] = stamp
         self._counts[i] = int(counts)
