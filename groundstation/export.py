@@ -19,7 +19,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from groundstation.mapping.cdr_decode import JOINT_STATE, ODOMETRY, decode_joint_state, decode_odometry
+from groundstation.mapping.cdr_decode import (
+    JOINT_STATE,
+    ODOMETRY,
+    decode_gamma_counts,
+    decode_joint_state,
+    decode_odometry,
+)
 from groundstation.mapping.colour import GAMMA_SCALE_CPS, height_colours, log_colours
 from groundstation.mapping.dose import dose_rates
 from groundstation.mapping.gamma_sources import SourcesEstimate, SourcesEstimator
@@ -91,7 +97,7 @@ def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
             name = names[rec.topic] = rec.topic.rsplit("/", 1)[-1]
         if name not in MAP_TOPICS:
             continue
-        # The pose and scan messages, most of them, are read straight from their CDR
+        # The pose, scan and gamma messages, most of them, are read straight from their CDR
         # (cdr_decode.py, scans.py), into what add_message would give the map of them.
         try:
             if name in SCAN_FRAMES:
@@ -105,6 +111,10 @@ def rebuild_map(desc: RobotDescription, path: Path, voxel_size: float = 0.02,
             elif name == "joint_states" and rec.msgtype == JOINT_STATE:
                 stamp, positions = decode_joint_state(rec.data)
                 mission_map.add_joints(stamp, positions)
+            elif name == "gamma" and rec.msgtype == m.GAMMA_COUNTS:
+                reading = decode_gamma_counts(rec.data)
+                stamp = reading.stamp
+                mission_map.add_gamma(reading)
             else:
                 msg = m.decode(rec.data, rec.msgtype)
                 stamp = m.header_stamp_s(msg)

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.mapping.cdr_decode import JOINT_STATE, ODOMETRY, decode_joint_state, decode_odometry
+from groundstation.mapping.cdr_decode import (
+    JOINT_STATE,
+    ODOMETRY,
+    decode_gamma_counts,
+    decode_joint_state,
+    decode_odometry,
+)
 from groundstation.mapping.poses import JOINT_FIELDS, PoseBuffer, sensor_poses
 from robot_agent.wire import messages as m
 from robot_agent.wire.messages import WireError
@@ -22,6 +28,18 @@ def rosbags_odometry(data: bytes):
     return (m.header_stamp_s(msg), *m.odometry_to_pose2d(msg))
 
 
+def rosbags_gamma(data: bytes):
+    return reading_fields(m.read_gamma_counts(m.decode(data, m.GAMMA_COUNTS)))
+
+
+def reading_fields(r):
+    return (r.stamp, r.counts, r.live_time_s, r.interval_s, tuple(r.position), tuple(r.boresight))
+
+
+def fast_gamma(data: bytes):
+    return reading_fields(decode_gamma_counts(data))
+
+
 def rosbags_joints(data: bytes):
     msg = m.decode(data, JOINT_STATE)
     return m.header_stamp_s(msg), m.joint_positions(msg)
@@ -33,7 +51,7 @@ def agree_or_both_refuse(fast, slow, data: bytes) -> None:
     except WireError:
         with pytest.raises(WireError) as err:
             fast(data)
-        assert "\n" not in str(err.value) and str(err.value).startswith(("nav_msgs", "sensor_msgs"))
+        assert "\n" not in str(err.value) and str(err.value).startswith(("nav_msgs", "sensor_msgs", "mirrax_msgs"))
         return
     assert fast(data) == want
 
@@ -66,6 +84,22 @@ def test_joint_state_both_byte_orders_and_every_cut(little_endian):
         for cut in range(len(data)):
             agree_or_both_refuse(decode_joint_state, rosbags_joints, data[:cut])
         agree_or_both_refuse(decode_joint_state, rosbags_joints, data + b"\0" * 8)
+
+
+DETECTOR_POSE = m.pose(1.0, -2.0, 0.3, orientation=m.quaternion_from_rpy(0.1, -0.4, 2.0))
+GAMMAS = [m.gamma_counts(12.5, 17, 0.1, 0.0998, 170.3, DETECTOR_POSE, 30.0, frame_id=f) for f in ("odom", "", "map")]
+
+
+@pytest.mark.parametrize("little_endian", [True, False])
+def test_gamma_counts_both_byte_orders_and_every_cut(little_endian):
+    for msg in GAMMAS:
+        data = cdr(msg, m.GAMMA_COUNTS, little_endian)
+        assert fast_gamma(data) == rosbags_gamma(data)
+        assert fast_gamma(data)[1] == 17 and fast_gamma(data)[4] == (1.0, -2.0, 0.3)
+        for cut in range(len(data)):
+            agree_or_both_refuse(fast_gamma, rosbags_gamma, data[:cut])
+        for extra in (b"\0" * 3, b"\0" * 4):
+            agree_or_both_refuse(fast_gamma, rosbags_gamma, data + extra)
 
 
 def test_joint_state_damage_is_one_line():

@@ -1,4 +1,5 @@
-"""The map's fields of nav_msgs/Odometry and sensor_msgs/JointState, read straight from their CDR.
+"""The map's fields of nav_msgs/Odometry, sensor_msgs/JointState and mirrax_msgs/GammaCounts, read
+straight from their CDR.
 
 Replaying a mission, rosbags' general deserializer costs more per pose message than the map does
 with it (it builds every nested object, covariances included); these read only what
@@ -18,7 +19,11 @@ import math
 import struct
 from functools import lru_cache
 
-from robot_agent.wire.messages import WireError
+import numpy as np
+
+from robot_agent.model.detector import GammaReading
+from robot_agent.model.frames import rotation_from_quaternion
+from robot_agent.wire.messages import GAMMA_COUNTS, WireError
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -29,6 +34,9 @@ _S = {  # (stamp + length, uint32, 7 float64s of the pose) per byte order
     1: (struct.Struct("<iII"), struct.Struct("<I"), struct.Struct("<7d")),
     0: (struct.Struct(">iII"), struct.Struct(">I"), struct.Struct(">7d")),
 }
+# GammaCounts after its header: counts (uint32), then 8-aligned interval, live time, rate, the
+# detector's pose (3 + 4) and the collimator's FWHM (float64)
+_GAMMA = {1: struct.Struct("<11d"), 0: struct.Struct(">11d")}
 
 
 def _body(data: bytes | bytearray | memoryview, msgtype: str) -> tuple[memoryview, int]:
@@ -131,3 +139,21 @@ def _names(body: memoryview, pos: int, u32: struct.Struct) -> tuple[tuple[str, .
 def _doubles(little: int, count: int) -> struct.Struct:
     return struct.Struct(f"{'<' if little else '>'}{count}d")
 
+
+
+def decode_gamma_counts(data: bytes | bytearray | memoryview) -> GammaReading:
+    """The reading of a GammaCounts payload, as read_gamma_counts gives it from the decoded message."""
+    body, little = _body(data, GAMMA_COUNTS)
+    head, u32, _ = _S[little]
+    try:
+        sec, nanosec, n = head.unpack_from(body, 0)
+        pos = (_string_end(body, 8, n, GAMMA_COUNTS) + 3) & ~3
+        (counts,) = u32.unpack_from(body, pos)
+        pos = (pos + 4 + 7) & ~7
+        _check_end(body, pos + _GAMMA[little].size, GAMMA_COUNTS)
+        interval, live, _, px, py, pz, qx, qy, qz, qw, _ = _GAMMA[little].unpack_from(body, pos)
+    except struct.error as exc:
+        raise WireError(f"{GAMMA_COUNTS}: malformed CDR payload: {exc}") from None
+    r = rotation_from_quaternion(np.array([qx, qy, qz, qw]))
+    return GammaReading(sec + nanosec * 1e-9, int(counts), float(live), float(interval),
+                        np.array([px, py, pz], dtype=float), r[:, 0].copy())
