@@ -70,7 +70,8 @@ def running(desc, world):
     agent.start()
     client = Bus.open(ZenohOptions.tool(connect=[endpoint]), "mirrax_test")
     recorder = Recorder(client)
-    recorder.wait("status", lambda s: True)
+    recorder.wait("status", lambda s: True, timeout=30.0)
+    recorder.wait("odom", lambda o: True, timeout=30.0)  # status comes first on connect; a test may start from odom
     yield agent, client, recorder
     client.close()
     agent.stop()
