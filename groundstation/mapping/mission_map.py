@@ -252,7 +252,7 @@ class MissionMap:
         if scan.topic == "scan_top" and not self.sweeps.covers(scan.stamp):
             st.scans_outside_sweeps += 1  # shown live, not mapped: taken outside a stationary sweep
             return True
-        values = self._gamma_values(scan, pts) if scan.topic == "scan_top" else None
+        values = self._cone_values(self._nearest_gamma(scan.stamp), pts) if scan.topic == "scan_top" else None
         self._map_points(pts, values)
         st.scans_placed += 1
         st.points_in += len(pts)
@@ -341,12 +341,6 @@ class MissionMap:
             n += 1
         return n
 
-    def _gamma_values(self, scan: PendingScan, pts: np.ndarray) -> np.ndarray | None:
-        """The gamma rate seen when looking at each point: the reading nearest the scan's stamp,
-        for the points inside the collimator's cone (half the FWHM off the boresight); NaN for
-        the others. The detector sits beside the top LiDAR and looks along its scan plane."""
-        return None if len(pts) == 0 else self._cone_values(self._nearest_gamma(scan.stamp), pts)
-
     def _nearest_gamma(self, stamp: float) -> tuple[float, np.ndarray, np.ndarray, float] | None:
         """The recent reading nearest the stamp, if within GAMMA_MATCH_S."""
         recent = self._recent_gamma
@@ -357,6 +351,9 @@ class MissionMap:
 
     def _cone_values(self, reading: tuple[float, np.ndarray, np.ndarray, float] | None,
                      pts: np.ndarray) -> np.ndarray | None:
+        """The gamma rate seen when looking at each point: the reading's (nearest the scan's stamp),
+        for the points inside the collimator's cone (half the FWHM off the boresight); NaN for
+        the others. The detector sits beside the top LiDAR and looks along its scan plane."""
         if reading is None or len(pts) == 0:
             return None
         _, position, boresight, rate = reading
