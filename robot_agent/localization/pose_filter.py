@@ -129,12 +129,6 @@ class PoseFilter:
         """How far a match should look for partners: 4 sigma of the position, in [floor, cap] m."""
         return float(min(cap, max(floor, 4.0 * math.sqrt(max(self.P[0, 0], self.P[1, 1])))))
 
-    def reset(self, map_pose: np.ndarray, covariance: np.ndarray | None = None) -> None:
-        """Start again from ``map_pose`` (an operator's or ground truth's), at the same odometry."""
-        self.x = np.asarray(map_pose, dtype=float)[:3].copy()
-        self.P = np.zeros((3, 3)) if covariance is None else np.array(covariance, dtype=float)
-        self.misses = 0
-
     def correction(self) -> np.ndarray:
         """map -> odom: (x, y, theta) such that correction o = the estimate."""
         return se2.compose(self.x, se2.inverse(self.odom))

@@ -61,10 +61,6 @@ class Match:
     ok: bool  # enough points and fitness to be used at all
     reason: str = ""  # why not, when not ok
 
-    @property
-    def information(self) -> np.ndarray:
-        return np.linalg.inv(self.covariance)
-
 
 def scan_points_2d(ranges: np.ndarray, angle_min: float, angle_increment: float,
                    range_min: float, range_max: float) -> np.ndarray:
