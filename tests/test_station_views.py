@@ -175,8 +175,11 @@ def station():
     client's camera can be read on the station; every websocket frame to the browsers recorded."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     wire = Bus.open(ZenohOptions.agent(listen=[endpoint]), "mirrax")
+    # The cameras follow the pose: with exact wheels (no slip, no noise) odometry is the truth, and
+    # scan matching's millimetre corrections, a step back now and then, are the localization tests'.
     agent = build_agent(argparse.Namespace(sim=True, servos=None, world=None, description=None, time_scale=1.0,
-                                           slip=0.0, odometry_noise=0.0, seed=0, pose_source=None, rate=None), wire)
+                                           slip=0.0, odometry_noise=0.0, seed=0, pose_source="odometry", rate=None),
+                        wire)
     agent.start()
     args = argparse.Namespace(host="127.0.0.1", port=free_tcp_port(), voxel_size=0.02, max_voxels=5_000_000,
                               no_gamepad=True, ns="mirrax", no_record=True)
