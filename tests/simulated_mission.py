@@ -71,8 +71,8 @@ def record_simulated_mission(desc: RobotDescription, path: Path, seconds: float,
 
     meta = MissionMetadata("MIRRAX", operator="simulation", site="cell", robot_description=build_urdf(desc),
                            description_toml=DEFAULT_DESCRIPTION.read_text())
-    recorder = MissionRecorder(path, meta)
     clock = SimClock(start=start_time)
+    recorder = MissionRecorder(path, meta, clock_ns=lambda: round(clock.now() * 1e9))
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now, seed=seed)
     agent = Agent(desc, sim.robot, clock, wire=CaptureWire(recorder, on_message))  # type: ignore[arg-type]
     try:

@@ -38,8 +38,8 @@ def record_rotated(desc, path: Path, seconds: float, rotate_bytes: int, **meta_f
     closed every simulated second, as the live recorder closes them every second."""
     meta = MissionMetadata("MIRRAX", operator="simulation", site="cell", robot_description=build_urdf(desc),
                            **meta_fields)
-    recorder = MissionRecorder(path, meta, rotate_bytes=rotate_bytes)
     clock = SimClock(start=1_800_000_000.0)
+    recorder = MissionRecorder(path, meta, rotate_bytes=rotate_bytes, clock_ns=lambda: round(clock.now() * 1e9))
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now, seed=3)
     second = [math.floor(clock.now())]
 

@@ -195,8 +195,8 @@ def mission(desc, tmp_path_factory) -> tuple[MissionRecorder, Path]:
     in parts small enough that it rotates several times."""
     path = tmp_path_factory.mktemp("tf") / "mission.mcap"
     meta = MissionMetadata("MIRRAX", operator="test", site="cell", namespace=NS, robot_description=build_urdf(desc))
-    recorder = MissionRecorder(path, meta, rotate_bytes=60_000)
     clock = SimClock(start=1_800_000_000.0)
+    recorder = MissionRecorder(path, meta, rotate_bytes=60_000, clock_ns=lambda: round(clock.now() * 1e9))
     sim = SimulatedMirrax(desc, load_world(None, desc), clock.now, seed=1)
     agent = Agent(desc, sim.robot, clock, wire=CaptureWire(recorder))  # type: ignore[arg-type]
     try:

@@ -28,6 +28,7 @@ import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,9 +131,11 @@ def latched_messages(urdf: str, stamp_ns: int) -> list[tuple[str, bytes]]:
 class _File:
     """One open MCAP file of a mission."""
 
-    def __init__(self, path: Path, meta: MissionMetadata, part: int, heard: dict[str, bytes] | None = None) -> None:
+    def __init__(self, path: Path, meta: MissionMetadata, part: int, heard: dict[str, bytes] | None = None,
+                 clock_ns: Callable[[], int] = time.time_ns) -> None:
         """``heard``: the newest payload of each latched topic the robot sent, which a new part
-        opens with in place of the mission's own (a recording begun before the robot had none)."""
+        opens with in place of the mission's own (a recording begun before the robot had none).
+        ``clock_ns``: the mission's clock, which stamps those opening messages."""
         self.path = path
         self.stream = path.open("wb")
         self.writer = Writer(self.stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
@@ -142,7 +145,7 @@ class _File:
         self.opened = time.monotonic()
         self.messages = 0
         self.writer.add_metadata("mission", {**meta.record(), "part": str(part)})
-        now = time.time_ns()
+        now = clock_ns()
         for name, media, text in (("robot_description.urdf", "application/xml", meta.robot_description),
                                   ("mirrax.toml", "application/toml", meta.description_toml)):
             if text:
@@ -197,7 +200,9 @@ class MissionRecorder:
 
     ``out`` is a file path (``mirrax record --out FILE``) or, with ``directory=True``, a folder
     in which a new file is made per mission (``mission-<UTC time>.mcap``; rotated parts get
-    ``-002``, ``-003``...).
+    ``-002``, ``-003``...). ``clock_ns`` is the mission's clock: it stamps the messages each part
+    opens with and any message written without a time (the wall clock live; a simulated mission
+    passes its own, so the file keeps one clock).
     """
 
     def __init__(
@@ -209,6 +214,7 @@ class MissionRecorder:
         flush_interval_s: float = 1.0,
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
+        clock_ns: Callable[[], int] = time.time_ns,
     ) -> None:
         if flush_interval_s <= 0 or flush_interval_s > 1.0:
             raise ValueError(f"flush interval must be in (0, 1] s (crash safety), got {flush_interval_s}")
@@ -219,6 +225,7 @@ class MissionRecorder:
         self.flush_interval_s = flush_interval_s
         self.rotate_bytes = rotate_bytes
         self.rotate_s = rotate_s
+        self.clock_ns = clock_ns
         stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         if directory:
             try:
@@ -265,7 +272,7 @@ class MissionRecorder:
         if path.exists() and path != self._single:  # two missions begun in the same second
             raise RecordingError(f"{path}: exists; a mission is never overwritten")
         try:
-            f = _File(path, self.meta, self._part, self._heard_latched)
+            f = _File(path, self.meta, self._part, self._heard_latched, self.clock_ns)
         except OSError as exc:
             raise RecordingError(_reason(path, exc)) from None
         self.paths.append(path)
@@ -284,7 +291,7 @@ class MissionRecorder:
         if t is None:
             self.dropped_unknown += 1
             return
-        now = log_time_ns if log_time_ns is not None else time.time_ns()
+        now = log_time_ns if log_time_ns is not None else self.clock_ns()
         with self._lock:
             if self.error is not None:
                 self.lost += 1
