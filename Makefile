@@ -16,7 +16,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/mirrax demo
 
-test: $(STAMP)
+# Foxglove's own MCAP decoders, which the tests read missions with, run in Node.js >= 20 (newer than
+# Debian 12's nodejs, so it is checked, not installed). npm ci writes the hidden lockfile last.
+VIEWERS := tests/viewers/node_modules/.package-lock.json
+$(VIEWERS): tests/viewers/package-lock.json
+	@node -e 'process.exit(Number(process.versions.node.split(".")[0]) >= 20 ? 0 : 1)' 2>/dev/null || \
+	  { echo "the tests need Node.js 20 or newer, with npm (nodejs.org)" >&2; exit 1; }
+	npm ci --prefix tests/viewers --ignore-scripts --no-audit --no-fund
+
+test: $(STAMP) $(VIEWERS)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
