@@ -176,6 +176,7 @@ class Servos(_Model):
     voltage_unit_v: Positive
     max_retries: Annotated[int, Field(ge=0)]
     timeout_ms: Positive
+    return_delay_us: Annotated[float, Field(ge=0.0, le=508.0)] = 0.0  # the XM430's 0..254 units of 2 us
     joints: tuple[ServoJoint, ...]
 
     @model_validator(mode="after")

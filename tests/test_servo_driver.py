@@ -67,6 +67,22 @@ def test_connect_configures_modes_and_velocity_limits(bus: DynamixelBus, emu: Bu
     assert bus.url == "dynamixel:" + str(emu.link) + "?baud=1000000"
 
 
+def test_connect_sets_the_return_delay_time_from_the_description(desc, link: Path) -> None:  # noqa: ANN001
+    """Servos fresh from the factory wait 500 us (250 units) before each status packet; the driver
+    writes the description's delay (EEPROM: with torque off) and the servos answer at once."""
+    factory = 250
+    with BusEmulator(desc, link=link, return_delay_time=factory) as emu:
+        assert all(emu.get(j.id, "return_delay_time") == factory for j in desc.servos.joints)
+        bus = DynamixelBus(desc, str(link), reconnect_interval_s=RECONNECT_S)
+        try:
+            assert bus.health().status == BusStatus.OK
+            want = round(desc.servos.return_delay_us / 2)
+            assert [emu.get(j.id, "return_delay_time") for j in desc.servos.joints] == [want] * len(desc.servos.joints)
+            assert want == 0
+        finally:
+            bus.close()
+
+
 def test_goals_arrive_with_units_and_gearing(bus: DynamixelBus, emu: BusEmulator) -> None:
     res = bus.write_goals({"wheel_1": 3.0, "wheel_2": -3.0, "leg_1": 1.0, "leg_2": -1.0, "pan": 0.5, "tilt": -0.25})
     assert res.clamped == () and res.skipped == {} and res.status == BusStatus.OK

@@ -68,7 +68,12 @@ from robot_agent.servos.dynamixel.cycle_reads import (
     STATE_BLOCK,
     CycleReads,
 )
-from robot_agent.servos.dynamixel.protocol import BUS_WATCHDOG_EXPIRED, BUS_WATCHDOG_UNIT_S, HardwareError
+from robot_agent.servos.dynamixel.protocol import (
+    BUS_WATCHDOG_EXPIRED,
+    BUS_WATCHDOG_UNIT_S,
+    RETURN_DELAY_UNIT_S,
+    HardwareError,
+)
 from robot_agent.servos.dynamixel.register_io import PORT_ERRORS, PortGone, RegisterIO
 from robot_agent.servos.dynamixel.servo_record import ServoRecord, encode_goals
 from robot_agent.servos.dynamixel.units import JointConversion, ServoUnits, bus_watchdog_units
@@ -116,6 +121,7 @@ class DynamixelBus(ServoBus):
         self.url = f"dynamixel:{port}?baud={self.baud}"
         self.max_retries = s.max_retries
         self.timeout_ms = s.timeout_ms
+        self.return_delay_units = round(s.return_delay_us * 1e-6 / RETURN_DELAY_UNIT_S)
         self.io = RegisterIO(self.table, port, self.baud, s.protocol, s.max_retries, s.timeout_ms)
         self.units = ServoUnits.from_description(desc)
         self.reconnect_interval_s = (
@@ -252,7 +258,8 @@ class DynamixelBus(ServoBus):
             torque = self._read(sv, "torque_enable") == 1
             mode = self._read(sv, "operating_mode")
             vlim = self._read(sv, "velocity_limit")
-            if mode != sv.spec.mode or vlim != sv.velocity_limit:
+            delay = self._read(sv, "return_delay_time")
+            if mode != sv.spec.mode or vlim != sv.velocity_limit or delay != self.return_delay_units:
                 if torque:  # EEPROM area: writable only with torque off
                     self._write(sv, "torque_enable", 0)
                     torque = False
@@ -260,6 +267,8 @@ class DynamixelBus(ServoBus):
                     self._write(sv, "operating_mode", int(sv.spec.mode))
                 if vlim != sv.velocity_limit:
                     self._write(sv, "velocity_limit", sv.velocity_limit)
+                if delay != self.return_delay_units:  # every status packet waits this long
+                    self._write(sv, "return_delay_time", self.return_delay_units)
             self._restart_watchdog(sv, arm)
         except ServoTimeoutError as exc:
             self._mark(sv, ServoFault.NO_REPLY, str(exc))
