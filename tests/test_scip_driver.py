@@ -252,3 +252,60 @@ def test_a_missing_device_is_unplugged_and_poll_never_blocks(desc, tmp_path):
         t0 = time.monotonic()
         assert driver.poll(0.0) == []
         assert time.monotonic() - t0 < STAMP_TOLERANCE_S
+
+
+# -- clock drift ---------------------------------------------------------------------------------
+
+
+def lateness_stream(ppm: float, seconds: float, rate_hz: float, seed: int = 0,
+                    fixed_s: float = 0.005) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arrival times, the synced (uncorrected) stamps and the true sampling times of scans from a
+    sensor whose crystal runs ``ppm`` off: the stamp drifts by -ppm * t, each scan arrives a fixed
+    time plus a one-sided (exponential) delay after it was sampled."""
+    rng = np.random.default_rng(seed)
+    true = np.arange(0.0, seconds, 1.0 / rate_hz)
+    nominal = true * (1.0 + ppm * 1e-6)
+    arrival = true + fixed_s + rng.exponential(0.002, true.shape)
+    return arrival, nominal, true
+
+
+@pytest.mark.parametrize("ppm", [100.0, -100.0, 1000.0, -1000.0])
+def test_drift_tracker_keeps_stamps_true_from_the_scans_alone(ppm):
+    from robot_agent.sensors.scip.driver import DriftTracker
+
+    arrival, nominal, true = lateness_stream(ppm, 120.0, 40.0)
+    tracker = DriftTracker()
+    stamps = np.array([tracker.stamp(n, a) for n, a in zip(nominal, arrival)])
+    learnt = true > 2.0  # two of its half-second bins
+    assert np.abs(nominal - true)[-1] == pytest.approx(abs(ppm) * 1e-6 * true[-1], rel=0.01)  # 12 or 120 ms
+    assert np.abs(stamps - true)[learnt].max() < 0.001 + abs(ppm) * 1e-6 * 2.0  # the learning's own drift
+    assert np.abs(stamps - true)[true > 30.0].max() < 0.001
+    assert np.all(np.diff(stamps) > 0)
+
+
+def test_a_stalled_host_moves_the_stamps_by_at_most_the_rate_limit():
+    from robot_agent.sensors.scip.driver import DRIFT_MAX_PPM, DriftTracker
+
+    arrival, nominal, true = lateness_stream(0.0, 60.0, 40.0)
+    stall = (true > 30.0) & (true < 33.0)
+    arrival[stall] += 0.2  # three seconds of every scan 200 ms late
+    tracker = DriftTracker()
+    errors = np.abs(np.array([tracker.stamp(n, a) for n, a in zip(nominal, arrival)]) - true)
+    assert errors[stall].max() < 0.001 + DRIFT_MAX_PPM * 1e-6 * 3.0 + 1e-9  # 6 ms, not 200
+    assert errors[true > 50.0].max() < 0.001  # and it comes back
+
+
+def test_a_drifting_sensor_clock_is_followed_end_to_end(desc, world):
+    ppm = -1500.0  # a slow crystal, exaggerated so that seconds show it
+    emu, source = serve("top", desc, world, tcp=("127.0.0.1", 0), clock_drift_ppm=ppm)
+    spec = desc.sensors.lidar_top
+    seconds = 8.0
+    with emu, HokuyoLidar.from_url(emu.url, desc, "top", time.monotonic) as driver:
+        scans = collect(driver, int(seconds * spec.rate_hz), timeout=DEADLINE_S + seconds)
+        first = scans[0].stamp
+        late = [s for s in scans if s.stamp - first > 2.0]
+        errors = [abs(s.stamp - source.nearest(s.stamp)[0]) for s in late]
+        assert max(errors) < STAMP_TOLERANCE_S
+        elapsed = scans[-1].stamp - first
+        assert -ppm * 1e-6 * elapsed > 2 * STAMP_TOLERANCE_S  # uncorrected, the stamps would be this far off
+        assert driver.drift.correction == pytest.approx(-ppm * 1e-6 * elapsed, abs=STAMP_TOLERANCE_S)

@@ -9,6 +9,8 @@ A background thread owns the link (robot_agent.sensors.scip.link) and, on every 
    else a "model mismatch" fault and no scans;
 3. TM0, several TM1 round trips, TM2: the sensor's 24-bit millisecond timer mapped to the robot
    clock with the round trip of least delay (the sensor read its timer about half-way through it);
+   while it streams, the sensor's clock drift is followed from the scans themselves
+   (:class:`DriftTracker`), so stamps stay true over an hour-long mission;
 4. BM (laser on), then MD (3-character distances; MS, 2-character, if asked) for every step
    AMIN..AMAX, endlessly.
 
@@ -34,13 +36,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from robot_agent.description import Lidar, RobotDescription
 from robot_agent.model.frames import JointPositions
 from robot_agent.sensors.base import LidarScan
 from robot_agent.sensors.scip import protocol as p
 from robot_agent.sensors.scip.link import Link, LinkClosed, LinkTarget, parse_url
 
-__all__ = ["SENSORS", "DriverStats", "HokuyoLidar", "TimeSync"]
+__all__ = ["SENSORS", "DriftTracker", "DriverStats", "HokuyoLidar", "TimeSync"]
 
 # sensor name -> (wire topic, tf frame, the description's field)
 SENSORS = {"front": ("scan_front", "lidar_front", "lidar_front"), "top": ("scan_top", "lidar_top", "lidar_top")}
@@ -48,6 +52,9 @@ REPLY_TIMEOUT_S = 1.0  # a command's reply (RS can take a moment on a real URG)
 READ_SLICE_S = 0.05  # how long one read waits: how quickly stop() is heard
 FOV_TOLERANCE_STEPS = 2  # the URG-04LX's 681 steps span 239.4 deg, described as 240
 TIMER_PERIOD_S = p.TIMER_MODULUS / 1000.0
+DRIFT_BIN_S = 0.5  # the least lateness of each half second is a point on the drift line
+DRIFT_BINS = 16  # the line through the last 8 s of them
+DRIFT_MAX_PPM = 2000.0  # far past a crystal's tens of ppm; what a stalled host can move the stamps by
 
 
 class SetupError(RuntimeError):
@@ -79,6 +86,57 @@ class TimeSync:
         """Robot time of a sensor time stamp, taking the wrap nearest before ``received``."""
         t = self.offset + timer_ms / 1000.0
         return t + round((received - t) / TIMER_PERIOD_S) * TIMER_PERIOD_S
+
+
+class DriftTracker:
+    """The sensor's clock drift since the time sync, from how late each scan arrives.
+
+    A scan's lateness, its arrival less the robot time its stamp maps to, is a fixed part (the scan
+    and its transfer), plus a delay that is never negative (queues, scheduling), plus the drift of
+    the sensor's crystal since the sync (tens of ppm: 0.1-0.4 s in an hour). So the least lateness
+    of each ``bin_s`` lies on a line whose slope is the drift. The line through the last ``bins`` of
+    them, less the least lateness of the first, is the correction; it moves at most ``max_ppm`` of
+    the time elapsed, so a host that stalls (every scan late for a while) moves the stamps by
+    milliseconds, not by the stall.
+    """
+
+    def __init__(self, bin_s: float = DRIFT_BIN_S, bins: int = DRIFT_BINS, max_ppm: float = DRIFT_MAX_PPM) -> None:
+        self.bin_s = bin_s
+        self.max_rate = max_ppm * 1e-6
+        self._floors: collections.deque[tuple[float, float]] = collections.deque(maxlen=bins)  # (arrival, lateness)
+        self._bin_end: float | None = None
+        self._bin: tuple[float, float] | None = None  # the least lateness of the bin being filled
+        self._base: float | None = None  # the fixed part: the least lateness of the first bin
+        self._correction = 0.0
+        self._last: float | None = None
+
+    @property
+    def correction(self) -> float:
+        """Seconds added to the synced stamps now (positive: the sensor's clock runs slow)."""
+        return self._correction
+
+    def stamp(self, nominal: float, received: float) -> float:
+        """The drift-corrected robot time of a scan stamped ``nominal`` by the time sync."""
+        late = received - nominal
+        if self._bin_end is None:
+            self._bin_end = received + self.bin_s
+        if received >= self._bin_end:  # the bin is complete: its floor is one point of the line
+            if self._bin is not None:
+                if self._base is None:
+                    self._base = self._bin[1]
+                self._floors.append(self._bin)
+            self._bin, self._bin_end = None, received + self.bin_s
+        if self._bin is None or late < self._bin[1]:
+            self._bin = (received, late)
+        if self._base is not None and len(self._floors) >= 2:
+            t = np.array([f[0] for f in self._floors])
+            y = np.array([f[1] for f in self._floors])
+            slope, at = np.polyfit(t - t[-1], y, 1)
+            target = float(at + slope * (received - t[-1])) - self._base
+            step = self.max_rate * max(received - (self._last if self._last is not None else received), 0.0)
+            self._correction += min(max(target - self._correction, -step), step)
+        self._last = received
+        return nominal + self._correction
 
 
 def check_model(params: p.SensorParams, expect: Lidar) -> list[str]:
@@ -178,6 +236,7 @@ class HokuyoLidar:
         self.version: p.VersionInfo | None = None
         self.state: p.SensorState | None = None
         self.sync: TimeSync | None = None
+        self.drift = DriftTracker()
         self.connected = False
         self._queue: collections.deque[LidarScan] = collections.deque(maxlen=queue)
         self._lock = threading.Lock()
@@ -298,6 +357,7 @@ class HokuyoLidar:
                 self._stop.wait(self.backoff_s[1])  # a wrong sensor on this port: look again later
                 return False
         self.sync = self._sync_time(r)
+        self.drift = DriftTracker()  # a new sync: drift counts from it
         bm = r.command(b"BM\n")
         if bm.status not in (p.OK, p.BM_ALREADY_ON):
             raise SetupError(f"BM (laser on) answered {bm.status}: {p.status_text(bm.status)}")
@@ -360,7 +420,7 @@ class HokuyoLidar:
                 self._bad_checksum(f"{len(scan.values)} values, expected {req.values()}")
                 continue
             assert self.sync is not None
-            stamp = self.sync.stamp(scan.timestamp, received)
+            stamp = self.drift.stamp(self.sync.stamp(scan.timestamp, received), received)
             ranges = p.values_to_ranges(scan.values, params, near)
             item = LidarScan(stamp, ranges, angle_min, step, range_min, range_max, period)
             last = time.monotonic()

@@ -18,7 +18,7 @@ own stream. TCP serves one client at a time: a new connection replaces the old. 
 a pty has no wire, so there are no baud-rate delays; a stream keeps writing to the pty while no
 client reads it, dropping scans once the pty's buffer is full (a client flushes on open). Status
 codes the public spec leaves open (a scan or laser command during time adjust mode: ``10``) are
-ours. Test hooks: :meth:`corrupt_scans`, :meth:`fail_scans`, ``timer_origin_ms``.
+ours. Test hooks: :meth:`corrupt_scans`, :meth:`fail_scans`, ``timer_origin_ms``, ``clock_drift_ppm``.
 """
 
 from __future__ import annotations
@@ -107,6 +107,7 @@ class ScipEmulator:
         pty: bool | None = None,
         clock: Callable[[], float] = time.monotonic,
         timer_origin_ms: int = 0,
+        clock_drift_ppm: float = 0.0,
     ) -> None:
         if isinstance(model, str):
             if model not in p.MODELS:
@@ -120,6 +121,7 @@ class ScipEmulator:
         self.serve_pty = pty if pty is not None else (link is not None or tcp is None)
         self.clock = clock
         self.timer_origin_ms = int(timer_origin_ms)
+        self.timer_rate = 1.0 + clock_drift_ppm * 1e-6  # a real crystal runs tens of ppm off
         self.stats = EmulatorStats()
         self._lock = threading.RLock()
         self._laser = False
@@ -229,7 +231,7 @@ class ScipEmulator:
         """The sensor's 24-bit millisecond timer at clock time ``t`` (default: now)."""
         t = self.clock() if t is None else t
         with self._lock:
-            return (int((t - self._timer_base) * 1000.0) + self.timer_origin_ms) % p.TIMER_MODULUS
+            return (int((t - self._timer_base) * 1000.0 * self.timer_rate) + self.timer_origin_ms) % p.TIMER_MODULUS
 
     # -- protocol ---------------------------------------------------------------------------------
 
