@@ -98,10 +98,28 @@ class Geometry(_Model):
 
 class Masses(_Model):
     body_arm: Positive
+    # The arm (lever, pan-tilt head, top LiDAR) is part of body_arm (Table I lists them together);
+    # its CoM lies arm_com_fraction of the lever's length out from the pivot, along the lever, and
+    # arm_com_height above the lever's line (vertical at any lift: the linkage keeps the head upright).
+    arm: Positive
+    arm_com_fraction: Annotated[float, Field(ge=0, le=1)]
+    arm_com_height: NonNegative
     legs: tuple[Positive, Positive]
     wheel: Positive
     joint: Positive
     max_payload: NonNegative
+
+    @model_validator(mode="after")
+    def _arm_within_body(self) -> Masses:
+        if not self.arm < self.body_arm:
+            raise ValueError(f"arm ({self.arm} kg) is part of body_arm and must be lighter than it "
+                             f"({self.body_arm} kg)")
+        return self
+
+    @property
+    def body(self) -> float:
+        """The body without the arm (kg)."""
+        return self.body_arm - self.arm
 
     @property
     def total(self) -> float:

@@ -16,8 +16,9 @@ from robot_agent.model.kinematics import actuation_matrix
 
 MIRRAX = str(Path(sys.executable).with_name("mirrax"))
 KEYS = {
-    "A", "gsi", "gsi_min", "det_min", "det_max", "footprint_width_m", "com_xy_m",
-    "geometric_centre_xy_m", "support_margin_m", "counter_mass_per_leg_kg",
+    "A", "gsi", "gsi_min", "det_min", "det_max", "footprint_width_m", "com_xy_m", "com_z_m",
+    "geometric_centre_xy_m", "support_margin_m", "counter_mass_per_leg_kg", "counter_mass_status",
+    "counter_mass_residual_m", "counter_mass_reason", "lift_deg", "payload_kg",
 }
 
 
@@ -43,10 +44,34 @@ def test_model_reference_values():
     assert data["gsi"]["1234"] == pytest.approx(0.2357, abs=5e-5)
     assert data["footprint_width_m"] == pytest.approx(0.4865)
     assert data["counter_mass_per_leg_kg"] == pytest.approx(3.0, abs=0.05)
-    heavy = json.loads(run("model", "--legs", "0,0", "--payload-kg", "2", "--json").stdout)
-    assert heavy["counter_mass_per_leg_kg"] > data["counter_mass_per_leg_kg"]
+    assert data["counter_mass_status"] == "needs_mass"
     line = json.loads(run("model", "--legs", "90,-90", "--json").stdout)
     assert line["footprint_width_m"] == pytest.approx(0.123)
+
+
+def test_model_counter_mass_answers_and_lift():
+    # SPEC 4 / paper Mass Balance: the U needs about 3.0 kg per leg; the Z shape balances itself;
+    # at the straight line equal masses on the leg ends cannot balance it (null, not 0)
+    z = json.loads(run("model", "--legs", "70,-110", "--json").stdout)
+    assert z["counter_mass_status"] == "balanced" and z["counter_mass_per_leg_kg"] == 0.0
+    assert z["counter_mass_residual_m"] < 0.005
+    line = json.loads(run("model", "--legs", "90,-90", "--json").stdout)
+    assert line["counter_mass_status"] == "cannot_balance" and line["counter_mass_per_leg_kg"] is None
+    assert "one line" in line["counter_mass_reason"]
+    # 2 kg on the raised lever (tip over the pivot): 4.50 kg per leg, more than unloaded (paper: 4.24 against 2.72)
+    heavy = json.loads(run("model", "--legs", "0,0", "--lift-deg", "90", "--payload-kg", "2", "--json").stdout)
+    assert heavy["lift_deg"] == 90.0 and heavy["payload_kg"] == 2.0
+    assert heavy["counter_mass_status"] == "needs_mass"
+    assert heavy["counter_mass_per_leg_kg"] == pytest.approx(4.50, abs=0.01)
+    # raised, 2.55 kg of the robot's 11.8 sits higher: the arm's 0.55 kg at 0.91 of 0.2 m plus
+    # its 0.02 m, the payload at 0.2 m, both above the 0.02 m pivot
+    assert heavy["com_z_m"] == pytest.approx((0.55 * (0.02 + 0.182 + 0.02) + 2.0 * (0.02 + 0.2)) / 11.8, abs=1e-9)
+    text = run("model", "--legs", "90,-90", "--lift-deg", "30")
+    assert text.returncode == 0, text.stderr
+    assert "arm lift 30.0 deg" in text.stdout
+    assert "counter-mass per leg none (cannot_balance): the wheels are in one line" in text.stdout
+    u = run("model", "--legs", "0,0").stdout
+    assert "counter-mass per leg 3.011 kg (needs_mass)" in u
 
 
 @pytest.mark.parametrize(
@@ -62,7 +87,15 @@ def test_model_refuses_bad_legs(legs, needle):
 
 def test_model_refuses_overweight_payload():
     out = run("model", "--legs", "0,0", "--payload-kg", "5")
-    assert out.returncode != 0 and "payload" in out.stderr
+    assert out.returncode == 2 and "payload 5 kg is outside [0, 2] kg" in out.stderr
+
+
+@pytest.mark.parametrize(("lift", "needle"), [("95", "arm lift 95.0 deg is outside its limit [0.0, 90.0] deg"),
+                                              ("-1", "arm lift -1.0 deg"), ("nan", "arm lift is not a finite number")])
+def test_model_refuses_bad_lift(lift, needle):
+    out = run("model", "--legs", "0,0", f"--lift-deg={lift}", "--json")
+    assert out.returncode == 2 and out.stdout == ""
+    assert needle in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
 def test_analyze_controllability_writes_maps(tmp_path: Path):

@@ -248,12 +248,21 @@ def test_straight_line_guard_and_port_transit():
 
 def test_straight_line_guard_boundary_and_one_leg_only():
     guard = DESC.limits.straight_line_guard_deg  # 10 deg
+    assert guard == 10.0  # the exact boundaries below are written for it
     for phis, refused in (
         ((75, -75), False),
         ((90 - guard - 0.1, -(90 - guard - 0.1)), False),
         ((90 - guard + 0.1, -(90 - guard + 0.1)), True),
         ((90, -90), True),
         ((95, -85), True),
+        # the guard is inclusive: radians(80) - pi / 2 is a few ulps beyond radians(10), and must not slip through
+        ((80, -80), True),
+        ((100, -100), True),
+        ((80, -100), True),
+        ((100, -80), True),
+        ((79.99, -79.99), False),
+        ((100.01, -100), False),
+        ((80, -79.99), False),
         ((90, 0), False),  # only leg 1 in line
         ((0, -90), False),
     ):

@@ -2,13 +2,37 @@
 
 The outline is the union of rectangles of SPEC.md section 1 (body, legs, wheels); the footprint
 width is the minimum width of its convex hull, which decides whether the robot fits a port or a
-corridor. Mass properties follow the paper's Mass Balance section with SPEC.md's placement.
+corridor.
+
+Mass properties (paper: Mass Balance; masses from Table I via ``[masses]``) are point masses in F_b
+in 3D: x forward, y left, z up from F_b's origin, which is on the body tube's axis, ``wheel_radius``
+above the floor (robot_agent/sim/clearance.py). Joints, legs (at mid-leg), wheels (at their
+centres) and counter-masses (at the leg ends, ``l3 + counter_mass_offset`` out) lie on that axle
+line, z = 0. The arm is a lever from ``arm.pivot``, ``lever_length`` long, at elevation e along
+d(e) = (cos e, 0, sin e) (tf_tree's ``arm_lift`` about (0, -1, 0): 0 lowered along +x, + raises
+it towards +z); the parallel linkage keeps the head upright, so:
+
+- arm (part of ``body_arm``): pivot + f L d(e) + (0, 0, h), f = ``arm_com_fraction``,
+  h = ``arm_com_height``;
+- payload: on the lever's end (paper: Hardware Design), pivot + L d(e);
+- body (``body_arm - arm``): on the tube axis, placed so that body and lowered arm together have
+  their plan CoM at the F_b origin (SPEC section 1 puts body+arm there, for the stowed robot of
+  Table I). Lowered and unloaded, the plan CoM is therefore the planar model's.
+
+Counter-mass (paper: Mass Balance): m on each leg end q1, q2 (plan view), robot mass M with CoM
+p, F_r = c. With a = M (p - c) and d = q1 + q2 - 2c, the CoM with the masses is
+c + (a + m d) / (M + 2m). The mass that cancels the offset along d is m = -a.d / d.d; the part of
+a across d stays, no equal masses on the leg ends can remove it. Since c = (j1 + j2) / 2 +
+(l2 + l3) / 4 (u1 + u2) and q_i = j_i + (l3 + offset) u_i, d = (l3 + offset - (l2 + l3) / 2)
+(u1 + u2): it vanishes exactly when the legs are antiparallel (every Z shape, the straight line
+among them), where equal masses cannot move the CoM relative to F_r at all.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -20,9 +44,16 @@ from robot_agent.model.kinematics import LEG_OF_WHEEL, KinematicParams, leg_dire
 STRAIGHT_LINE = (math.pi / 2, -math.pi / 2)
 
 
+# Slack for comparing angles that came from degrees: radians(80) - pi / 2 is a few ulps more than
+# radians(10) in magnitude, so an exact comparison would let the documented inclusive boundary
+# through. 1e-9 rad (6e-8 deg) is far below any joint's resolution (a leg tick is 0.03 deg).
+ANGLE_TOLERANCE_RAD = 1e-9
+
+
 def in_straight_line(phi1: float, phi2: float, guard: float) -> bool:
-    """Both legs within ``guard`` (rad, inclusive) of the straight line (+90, -90) deg."""
-    return abs(phi1 - STRAIGHT_LINE[0]) <= guard and abs(phi2 - STRAIGHT_LINE[1]) <= guard
+    """Both legs within ``guard`` (rad, inclusive, to ANGLE_TOLERANCE_RAD) of the straight line (+90, -90) deg."""
+    limit = guard + ANGLE_TOLERANCE_RAD
+    return abs(phi1 - STRAIGHT_LINE[0]) <= limit and abs(phi2 - STRAIGHT_LINE[1]) <= limit
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,64 +137,182 @@ def footprint_width(desc: RobotDescription, phi1: float, phi2: float) -> float:
     return minimum_width(corners)
 
 
+class MassInputError(ValueError):
+    """A lift, payload, counter-mass or leg angle the mass model cannot take; the message names it."""
+
+
 @dataclass(frozen=True, slots=True)
 class PointMass:
     name: str
     mass: float
-    xy: np.ndarray
+    position: np.ndarray  # (3,) in F_b, m
+
+    @property
+    def xy(self) -> np.ndarray:
+        """The plan-view position (2,)."""
+        return self.position[:2]
 
 
-def point_masses(desc: RobotDescription, phi1: float, phi2: float, payload_kg: float = 0.0) -> list[PointMass]:
-    """The robot as point masses in F_b (Table I masses, SPEC.md placement)."""
+@dataclass(frozen=True, slots=True)
+class MassProperties:
+    total_kg: float
+    com: np.ndarray  # (3,) in F_b, metres (x forward, y left, z up from the F_b origin)
+    masses: tuple[PointMass, ...]
+
+
+def lever_direction(lift_rad: float) -> np.ndarray:
+    """d(e): unit vector along the arm's lever in F_b at elevation ``lift_rad``."""
+    return np.array([math.cos(lift_rad), 0.0, math.sin(lift_rad)])
+
+
+def lever_tip(desc: RobotDescription, lift_rad: float) -> np.ndarray:
+    """The lever's end (the pan unit's base, where the payload sits) in F_b (3,)."""
+    return np.asarray(desc.arm.pivot, dtype=float) + desc.arm.lever_length * lever_direction(lift_rad)
+
+
+def _arm_com(desc: RobotDescription, lift_rad: float) -> np.ndarray:
+    m, arm = desc.masses, desc.arm
+    along = m.arm_com_fraction * arm.lever_length * lever_direction(lift_rad)
+    return np.asarray(arm.pivot, dtype=float) + along + np.array([0.0, 0.0, m.arm_com_height])
+
+
+def _check_inputs(desc: RobotDescription, phi1: float, phi2: float, lift_rad: float, payload_kg: float,
+                  counter_mass_kg: float) -> None:
+    for name, value in (("leg 1 angle", phi1), ("leg 2 angle", phi2), ("arm lift", lift_rad),
+                        ("payload", payload_kg), ("counter-mass", counter_mass_kg)):
+        if not math.isfinite(value):
+            raise MassInputError(f"{name} is not a finite number ({value})")
+    lim = desc.limits.arm_lift_deg
+    lo, hi = math.radians(lim.lo), math.radians(lim.hi)
+    if not lo - ANGLE_TOLERANCE_RAD <= lift_rad <= hi + ANGLE_TOLERANCE_RAD:
+        raise MassInputError(f"arm lift {math.degrees(lift_rad):.1f} deg is outside its limit "
+                             f"[{lim.lo:.1f}, {lim.hi:.1f}] deg")
+    if not 0.0 <= payload_kg <= desc.masses.max_payload:
+        raise MassInputError(f"payload {payload_kg:g} kg is outside [0, {desc.masses.max_payload:g}] kg "
+                             "(the arm's rating)")
+    if counter_mass_kg < 0:
+        raise MassInputError(f"counter-mass {counter_mass_kg:g} kg per leg must be >= 0")
+
+
+def mass_properties(desc: RobotDescription, phi1: float, phi2: float, *, lift_rad: float = 0.0,
+                    payload_kg: float = 0.0, counter_mass_kg: float = 0.0) -> MassProperties:
+    """The robot's point masses, total and CoM in F_b at legs (phi1, phi2) and arm lift (rad).
+
+    ``payload_kg`` sits on the lever's end; ``counter_mass_kg`` is per leg, at each leg's end.
+    Raises :class:`MassInputError` for a lift outside its limit, a payload outside
+    [0, max_payload], a negative counter-mass or a non-finite value.
+    """
+    _check_inputs(desc, phi1, phi2, lift_rad, payload_kg, counter_mass_kg)
     m, g = desc.masses, desc.geometry
-    if payload_kg < 0:
-        raise ValueError(f"payload must be >= 0 kg, got {payload_kg}")
-    joints = joint_positions(desc)
-    kp = KinematicParams.from_description(desc)
-    masses = [PointMass("body_arm", m.body_arm, np.zeros(2))]
+
+    def at(xy: np.ndarray) -> np.ndarray:  # a plan position on the axle line (z = 0)
+        return np.array([xy[0], xy[1], 0.0])
+
+    # The body alone balances the lowered arm's plan moment about the F_b origin (module docstring).
+    body_xy = -m.arm * _arm_com(desc, 0.0)[:2] / m.body
+    masses = [PointMass("body", m.body, at(body_xy)), PointMass("arm", m.arm, _arm_com(desc, lift_rad))]
     if payload_kg > 0:
-        masses.append(PointMass("payload", payload_kg, np.zeros(2)))
+        masses.append(PointMass("payload", payload_kg, lever_tip(desc, lift_rad)))
+    joints = joint_positions(desc)
     for leg, phi in enumerate((phi1, phi2)):
-        masses.append(PointMass(f"joint_{leg + 1}", m.joint, joints[leg]))
-        masses.append(PointMass(f"leg_{leg + 1}", m.legs[leg], joints[leg] + leg_direction(phi) * g.l3 / 2))
-    for i, p in enumerate(wheel_positions(kp, phi1, phi2)):
-        masses.append(PointMass(f"wheel_{i + 1}", m.wheel, p))
-    return masses
-
-
-def centre_of_mass(masses: list[PointMass]) -> np.ndarray:
+        masses.append(PointMass(f"joint_{leg + 1}", m.joint, at(joints[leg])))
+        masses.append(PointMass(f"leg_{leg + 1}", m.legs[leg], at(joints[leg] + leg_direction(phi) * g.l3 / 2)))
+    for i, p in enumerate(wheel_positions(KinematicParams.from_description(desc), phi1, phi2)):
+        masses.append(PointMass(f"wheel_{i + 1}", m.wheel, at(p)))
+    if counter_mass_kg > 0:
+        for leg, q in enumerate(counter_mass_mounts(desc, phi1, phi2)):
+            masses.append(PointMass(f"counter_mass_{leg + 1}", counter_mass_kg, at(q)))
     total = sum(pm.mass for pm in masses)
-    return sum(pm.mass * pm.xy for pm in masses) / total
+    return MassProperties(total, centre_of_mass(masses), tuple(masses))
+
+
+def point_masses(desc: RobotDescription, phi1: float, phi2: float, payload_kg: float = 0.0, *,
+                 lift_rad: float = 0.0, counter_mass_kg: float = 0.0) -> list[PointMass]:
+    """The robot as point masses in F_b (see :func:`mass_properties`)."""
+    props = mass_properties(desc, phi1, phi2, lift_rad=lift_rad, payload_kg=payload_kg,
+                            counter_mass_kg=counter_mass_kg)
+    return list(props.masses)
+
+
+def centre_of_mass(masses: list[PointMass] | tuple[PointMass, ...]) -> np.ndarray:
+    """The mass-weighted mean of the positions (3,)."""
+    total = sum(pm.mass for pm in masses)
+    return sum(pm.mass * pm.position for pm in masses) / total
 
 
 def counter_mass_mounts(desc: RobotDescription, phi1: float, phi2: float) -> np.ndarray:
-    """Counter-mass mount points (the leg ends, l3 + offset from each joint) in F_b (2x2)."""
+    """Counter-mass mount points (the leg ends, l3 + offset from each joint) in F_b (2x2, plan)."""
     g = desc.geometry
     joints = joint_positions(desc)
     reach = g.l3 + g.counter_mass_offset
     return np.array([joints[leg] + leg_direction(phi) * reach for leg, phi in enumerate((phi1, phi2))])
 
 
-def counter_mass_per_leg(desc: RobotDescription, phi1: float, phi2: float, payload_kg: float = 0.0) -> float:
-    """Equal mass m on each leg end that brings the CoM closest to F_r (paper: Mass Balance).
+# "Balanced": the CoM within this of F_r (plan view). The model knows the CoM no better: Table I's
+# masses are rounded to 0.1 kg, and +-0.05 kg in each leg, joint and the body moves the CoM at the U
+# by 1.1-1.4 mm apiece, 2.6 mm root-sum-square and 6 mm at worst; the legs' contents (battery, PC)
+# are lumped at mid-leg. The same tolerance judges what equal masses leave behind.
+BALANCE_TOLERANCE_M = 0.005
+# |q1 + q2 - 2c| below this (m) is zero: the legs are antiparallel, up to rounding.
+_LEVER_EPS_M = 1e-9
 
-    With S the first moment and M the mass of the robot, q1 + q2 the mounts and c = F_r, the CoM
-    (S + m (q1 + q2)) / (M + 2 m) = c is linear in m: m (q1 + q2 - 2c) = c M - S, solved in the
-    least-squares sense (exact when the offset lies along q1 + q2 - 2c, as at the U). Where
-    q1 + q2 = 2c (the straight line) equal masses cannot move the CoM relative to F_r and the
-    minimum-norm answer, 0, is returned; a negative answer (mass needed on the other side) is 0 too.
-    """
-    masses = point_masses(desc, phi1, phi2, payload_kg)
-    total = sum(pm.mass for pm in masses)
-    first_moment = sum(pm.mass * pm.xy for pm in masses)
-    kp = KinematicParams.from_description(desc)
-    c = wheel_positions(kp, phi1, phi2).mean(axis=0)
-    q = counter_mass_mounts(desc, phi1, phi2).sum(axis=0)
-    lever = q - 2 * c
-    denom = float(lever @ lever)
-    if denom < 1e-12:
-        return 0.0
-    return max(0.0, float(lever @ (c * total - first_moment)) / denom)
+CounterMassStatus = Literal["balanced", "needs_mass", "cannot_balance"]
+
+
+@dataclass(frozen=True, slots=True)
+class CounterMass:
+    """Equal counter-mass on each leg end that puts the CoM on F_r, or why there is none."""
+
+    kg_per_leg: float | None  # None when it cannot be balanced this way; 0 when already balanced
+    status: CounterMassStatus
+    residual_m: float  # CoM distance from F_r (plan view) after adding kg_per_leg (none added if None)
+    reason: str  # one line, for the operator
+
+
+def solve_counter_mass(total_kg: float, com_xy: np.ndarray, mounts: np.ndarray, centre: np.ndarray, *,
+                       wheels_in_line: bool, tolerance_m: float = BALANCE_TOLERANCE_M) -> CounterMass:
+    """Equal mass m on mounts q1, q2 for a robot of ``total_kg`` with plan CoM ``com_xy``, against
+    F_r = ``centre`` (module docstring: m = -a.d / d.d). The checks, in order: wheels in one line
+    (no support area: cannot), CoM already within ``tolerance_m`` (balanced), d = 0 (cannot), m < 0
+    (cannot), what is left across d beyond ``tolerance_m`` (cannot); otherwise needs_mass."""
+    offset = np.asarray(com_xy, dtype=float) - centre
+    off = float(np.linalg.norm(offset))
+    mm, tol_mm = off * 1e3, tolerance_m * 1e3
+    if wheels_in_line:
+        return CounterMass(None, "cannot_balance", off,
+                           "the wheels are in one line (the straight line): there is no support area, and masses "
+                           "on the leg ends, on that line too, cannot move the CoM off it")
+    if off <= tolerance_m:
+        return CounterMass(0.0, "balanced", off,
+                           f"the CoM is {mm:.1f} mm from F_r, within {tol_mm:g} mm: no counter-mass needed")
+    d = np.asarray(mounts, dtype=float).sum(axis=0) - 2 * centre
+    if float(np.linalg.norm(d)) < _LEVER_EPS_M:
+        return CounterMass(None, "cannot_balance", off,
+                           f"the leg ends are symmetric about F_r (legs antiparallel, q1 + q2 = 2c): equal masses "
+                           f"there cannot move the CoM, {mm:.1f} mm from F_r")
+    a = total_kg * offset
+    m = -float(a @ d) / float(d @ d)
+    if m < -_LEVER_EPS_M:
+        return CounterMass(None, "cannot_balance", off,
+                           f"the mass would have to be negative ({m:.2f} kg per leg): the CoM lies beyond F_r "
+                           "towards the leg ends")
+    m = max(m, 0.0)
+    residual = float(np.linalg.norm(a + m * d)) / (total_kg + 2 * m)
+    if residual > tolerance_m:
+        return CounterMass(None, "cannot_balance", off,
+                           f"{m:.2f} kg per leg would leave the CoM {residual * 1e3:.1f} mm from F_r, beyond "
+                           f"{tol_mm:g} mm: the offset is not along q1 + q2 - 2c")
+    return CounterMass(m, "needs_mass", residual,
+                       f"{m:.2f} kg on each leg end puts the CoM {residual * 1e3:.1f} mm from F_r")
+
+
+def counter_mass_per_leg(desc: RobotDescription, phi1: float, phi2: float, *, lift_rad: float = 0.0,
+                         payload_kg: float = 0.0) -> CounterMass:
+    """Equal mass on each leg end that brings the CoM to F_r (paper: Mass Balance), with its status."""
+    props = mass_properties(desc, phi1, phi2, lift_rad=lift_rad, payload_kg=payload_kg)
+    wheels = wheel_positions(KinematicParams.from_description(desc), phi1, phi2)
+    return solve_counter_mass(props.total_kg, props.com[:2], counter_mass_mounts(desc, phi1, phi2),
+                              wheels.mean(axis=0), wheels_in_line=len(convex_hull(wheels)) < 3)
 
 
 def support_polygon(desc: RobotDescription, phi1: float, phi2: float) -> np.ndarray:
@@ -193,15 +342,19 @@ def signed_margin(point: np.ndarray, polygon: np.ndarray) -> float:
 
 @dataclass(frozen=True, slots=True)
 class Balance:
-    com_xy: np.ndarray
+    com_xy: np.ndarray  # the CoM's plan projection, what the support margin is measured from
     geometric_centre_xy: np.ndarray
     support: np.ndarray
     support_margin: float
+    com: np.ndarray  # (3,) the CoM in F_b
 
 
-def balance(desc: RobotDescription, phi1: float, phi2: float, payload_kg: float = 0.0) -> Balance:
-    """CoM, F_r, support polygon and the CoM's margin to its edge, all in F_b."""
-    com = centre_of_mass(point_masses(desc, phi1, phi2, payload_kg))
+def balance(desc: RobotDescription, phi1: float, phi2: float, *, lift_rad: float = 0.0, payload_kg: float = 0.0,
+            counter_mass_kg: float = 0.0) -> Balance:
+    """CoM, F_r, support polygon and the CoM's (plan) margin to its edge, all in F_b."""
+    props = mass_properties(desc, phi1, phi2, lift_rad=lift_rad, payload_kg=payload_kg,
+                            counter_mass_kg=counter_mass_kg)
+    com_xy = props.com[:2]
     poly = support_polygon(desc, phi1, phi2)
     kp = KinematicParams.from_description(desc)
-    return Balance(com, wheel_positions(kp, phi1, phi2).mean(axis=0), poly, signed_margin(com, poly))
+    return Balance(com_xy, wheel_positions(kp, phi1, phi2).mean(axis=0), poly, signed_margin(com_xy, poly), props.com)

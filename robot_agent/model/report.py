@@ -27,7 +27,8 @@ class ModelReport(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     legs_deg: tuple[float, float]
-    payload_kg: float
+    lift_deg: float  # the arm's lever elevation
+    payload_kg: float  # on the lever's end
     A: list[list[float]]
     gsi: dict[str, float]
     gsi_min: float
@@ -36,9 +37,15 @@ class ModelReport(BaseModel):
     det_max: float
     footprint_width_m: float
     com_xy_m: tuple[float, float]
+    com_z_m: float  # CoM height above F_b's origin (the axle line, wheel_radius above the floor)
     geometric_centre_xy_m: tuple[float, float]
     support_margin_m: float
-    counter_mass_per_leg_kg: float
+    # Equal mass on each leg end that puts the CoM on F_r: null when it cannot be done that way
+    # (counter_mass_status "cannot_balance"), 0 when already "balanced"; the reason says which.
+    counter_mass_per_leg_kg: float | None
+    counter_mass_status: geometry.CounterMassStatus
+    counter_mass_residual_m: float
+    counter_mass_reason: str
 
 
 def check_legs(desc: RobotDescription, phi1: float, phi2: float) -> None:
@@ -53,19 +60,25 @@ def check_legs(desc: RobotDescription, phi1: float, phi2: float) -> None:
             )
 
 
-def model_report(desc: RobotDescription, phi1: float, phi2: float, payload_kg: float = 0.0) -> ModelReport:
-    """Everything ``mirrax model`` reports, for legs (phi1, phi2) in rad."""
+def model_report(desc: RobotDescription, phi1: float, phi2: float, payload_kg: float = 0.0, *,
+                 lift_rad: float = 0.0) -> ModelReport:
+    """Everything ``mirrax model`` reports, for legs (phi1, phi2) and arm lift in rad.
+
+    Raises :class:`ConfigurationError` for legs outside their limits, a lift outside its limit or a
+    payload outside [0, max_payload] (the message names the value).
+    """
     check_legs(desc, phi1, phi2)
-    if not 0.0 <= payload_kg <= desc.masses.max_payload:
-        raise ConfigurationError(
-            f"payload {payload_kg} kg is outside [0, {desc.masses.max_payload}] kg (the arm's rating)"
-        )
+    try:
+        bal = geometry.balance(desc, phi1, phi2, lift_rad=lift_rad, payload_kg=payload_kg)
+        counter = geometry.counter_mass_per_leg(desc, phi1, phi2, lift_rad=lift_rad, payload_kg=payload_kg)
+    except geometry.MassInputError as exc:
+        raise ConfigurationError(str(exc)) from None
     kp = KinematicParams.from_description(desc)
     a = actuation_matrix(kp, np.array([0.0, 0.0, 0.0, phi1, phi2]), "base")
     c = controllability(kp, phi1, phi2)
-    bal = geometry.balance(desc, phi1, phi2, payload_kg)
     return ModelReport(
         legs_deg=(math.degrees(phi1), math.degrees(phi2)),
+        lift_deg=math.degrees(lift_rad),
         payload_kg=payload_kg,
         A=a.tolist(),
         gsi=c.gsi,
@@ -75,7 +88,11 @@ def model_report(desc: RobotDescription, phi1: float, phi2: float, payload_kg: f
         det_max=c.det_max,
         footprint_width_m=geometry.footprint_width(desc, phi1, phi2),
         com_xy_m=tuple(bal.com_xy.tolist()),
+        com_z_m=float(bal.com[2]),
         geometric_centre_xy_m=tuple(bal.geometric_centre_xy.tolist()),
         support_margin_m=bal.support_margin,
-        counter_mass_per_leg_kg=geometry.counter_mass_per_leg(desc, phi1, phi2, payload_kg),
+        counter_mass_per_leg_kg=counter.kg_per_leg,
+        counter_mass_status=counter.status,
+        counter_mass_residual_m=counter.residual_m,
+        counter_mass_reason=counter.reason,
     )
