@@ -54,9 +54,9 @@ from survey import (  # noqa: E402  (tests/survey.py: the survey's driver and fi
     load_cloud,
     run_survey,
     surface_distances,
-    trajectory_error,
 )
 
+from robot_agent.model.trajectory_metrics import trajectory_error  # noqa: E402
 from robot_agent.sim.world import load_world  # noqa: E402
 
 SOURCES = ("ground_truth", "odometry", "scan_matching")

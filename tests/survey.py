@@ -3,7 +3,6 @@ tests may use the pieces).
 
 - :func:`surface_distances`: each point's distance (m) to the nearest surface of the world's solids
   and its floor (Open3D ``RaycastingScene.compute_distance``), :func:`cloud_figures` of them.
-- :func:`trajectory_error`: the position error of an estimated track against a true one.
 - :class:`SurveyDriver`: a Zenoh client of the agent that flies the survey as an operator would:
   the port-transit assistant (``cmd_mode`` assist), then go-to-goal stops (``cmd_goal``) each with a
   stop-and-scan sweep (``cmd_scan``), waiting on what the robot reports, with deadlines in the
@@ -82,35 +81,6 @@ def load_cloud(path: Path) -> np.ndarray:
     import open3d as o3d
 
     return np.asarray(o3d.io.read_point_cloud(str(path)).points)
-
-
-# --------------------------------------------------------------------------- localization
-
-
-@dataclass(frozen=True)
-class TrackError:
-    samples: int
-    rmse_m: float
-    max_m: float
-
-
-def trajectory_error(estimate: np.ndarray, truth: np.ndarray) -> TrackError:
-    """Position error of ``estimate`` rows (stamp, x, y, ...) against ``truth`` rows (stamp, x, y, ...),
-    the truth interpolated at each estimate stamp within its span; the same frame, no alignment."""
-    est = np.asarray(estimate, dtype=float).reshape(-1, np.shape(estimate)[-1] if len(estimate) else 3)
-    tru = np.asarray(truth, dtype=float).reshape(-1, np.shape(truth)[-1] if len(truth) else 3)
-    if len(est) == 0 or len(tru) < 2:
-        return TrackError(0, math.nan, math.nan)
-    order = np.argsort(tru[:, 0])
-    tru = tru[order]
-    inside = (est[:, 0] >= tru[0, 0]) & (est[:, 0] <= tru[-1, 0])
-    est = est[inside]
-    if len(est) == 0:
-        return TrackError(0, math.nan, math.nan)
-    tx = np.interp(est[:, 0], tru[:, 0], tru[:, 1])
-    ty = np.interp(est[:, 0], tru[:, 0], tru[:, 2])
-    err = np.hypot(est[:, 1] - tx, est[:, 2] - ty)
-    return TrackError(len(err), float(np.sqrt(np.mean(err**2))), float(err.max()))
 
 
 # --------------------------------------------------------------------------- the driver

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from survey import cloud_figures, surface_distances, trajectory_error
+from survey import cloud_figures, surface_distances
+
+from robot_agent.model.trajectory_metrics import trajectory_error
 
 
 def test_points_at_known_distances_from_the_walls_and_floor(world):
