@@ -240,6 +240,18 @@ class Battery(_Model):
     empty_v: Positive
 
 
+class Traction(_Model):
+    """The simulator's traction and roll model (robot_agent/model/traction.py): every number is an
+    assumption (the paper measures none); see the comments in ``[traction]``."""
+
+    friction: Positive  # Coulomb mu, roller on floor
+    roller_resistance: NonNegative  # force / load against the rollers' rolling
+    rolling_resistance: NonNegative  # the wheel's own, torque / (load x wheel radius)
+    contact_stiffness: Positive  # N/m, each wheel's contact, vertical
+    contact_damping_ratio: NonNegative  # of the contacts' roll mode
+    radius_per_load: NonNegative  # m/N: rolling radius lost per newton of load above the mean
+
+
 class Lidar(_Model):
     mount: Literal["leg_2_end", "pan_unit"]
     offset: Vec3 = (0.0, 0.0, 0.0)
@@ -283,6 +295,7 @@ class RobotDescription(_Model):
     servos: Servos
     arm_lift: ArmLiftController
     battery: Battery
+    traction: Traction
     sensors: Sensors
 
     @cached_property

@@ -41,6 +41,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--slip", type=float, default=0.0, help="--sim only: mean wheel slip fraction, e.g. 0.05")
     p.add_argument("--odometry-noise", type=float, default=0.0, help="--sim only: wheel rate noise, fraction")
     p.add_argument("--seed", type=int, default=0, help="--sim only: random seed of the sensors and slip")
+    p.add_argument("--traction", action="store_true",
+                   help="--sim only: wheel loads from the CoM, friction-limited slip and roll about the support edge "
+                        "(the description's [traction] table)")
+    p.add_argument("--counter-mass", type=float, default=0.0, metavar="KG",
+                   help="--traction only: counter-mass on each leg's end, kg")
+    p.add_argument("--payload", type=float, default=0.0, metavar="KG",
+                   help="--traction only: payload on the arm's lever end, kg")
     add_zenoh_arguments(p, listen_default=True)
     p.add_argument("--description", default=None, metavar="FILE", help="robot description (default assets/mirrax.toml)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this many seconds")
@@ -148,7 +155,7 @@ def build_agent(args: argparse.Namespace, wire=None):
     try:
         if args.sim:  # the simulator (Open3D and all) is imported only for the simulated robot
             from robot_agent.agent.simulated import SimulatedMirrax
-            from robot_agent.sim.body import SlipModel
+            from robot_agent.sim.body import SlipModel, TractionOptions
             from robot_agent.sim.world import load_world  # its WorldError is a ValueError
 
             # At real speed the wall clock paces the loop (late ticks are skipped, not slowed);
@@ -158,10 +165,16 @@ def build_agent(args: argparse.Namespace, wire=None):
                 raise CommandError("--arm-lift drives the robot's own lift; the simulated robot has its own")
             if args.time_scale != 1.0 and any(getattr(args, k, None) for k in ("lidar_front", "lidar_top", "gamma")):
                 raise CommandError("a sensor by URL streams in real time: it needs --time-scale 1")
+            traction = None
+            if getattr(args, "traction", False):
+                traction = TractionOptions.from_description(desc, payload_kg=args.payload,
+                                                            counter_mass_kg=args.counter_mass)
+            elif getattr(args, "counter_mass", 0.0) or getattr(args, "payload", 0.0):
+                raise CommandError("--counter-mass and --payload need --traction")
             world = load_world(args.world, desc)
             bus = None if args.servos in (None, "sim") else open_bus(args.servos, desc)
             sim = SimulatedMirrax(desc, world, clock.now, slip=SlipModel(args.slip, args.odometry_noise),
-                                  seed=args.seed, bus=bus)
+                                  seed=args.seed, bus=bus, traction=traction)
             drivers = open_drivers(args, desc, clock.now)
             robot = dataclasses.replace(sim.robot, sensors=tuple(drivers.pop(s.topic, s) for s in sim.robot.sensors))
             return Agent(desc, robot, clock, wire=wire, pose_source=args.pose_source, rate_hz=args.rate)

@@ -25,7 +25,7 @@ from robot_agent.model.detector import GammaReading
 from robot_agent.sensors import DETECTOR_BORESIGHT, DETECTOR_POSITION, LidarScan, Sensor
 from robot_agent.servos.bus import ServoBus, ServoState
 from robot_agent.servos.sim import SimServoBus
-from robot_agent.sim.body import SimulatedBody, SlipModel
+from robot_agent.sim.body import SimulatedBody, SlipModel, TractionOptions
 from robot_agent.sim.clearance import RobotClearance
 from robot_agent.sim.gamma import GammaModel
 from robot_agent.sim.lidar import LidarModel
@@ -128,6 +128,7 @@ class SimulatedMirrax:
         slip: SlipModel | None = None,
         seed: int = 0,
         bus: ServoBus | None = None,
+        traction: TractionOptions | None = None,
     ) -> None:
         self.desc = desc
         self.world = world
@@ -138,8 +139,10 @@ class SimulatedMirrax:
         self.arm_lift = SimArmLift(desc)
         # 3D: wheels, tubes and the sensor head at the arm's lift against the world's solids.
         self.clearance = RobotClearance(desc, world)
+        # traction (opt-in): loads, friction-limited slip and roll, the CoM at the arm's present lift
         self.body = SimulatedBody(desc, start, collides=lambda x: self.clearance.collides(x, self.arm_lift.position),
-                                  slip=slip, rng=np.random.default_rng(seed))
+                                  slip=slip, rng=np.random.default_rng(seed), traction=traction,
+                                  arm_lift=lambda: self.arm_lift.position)
         self.raycaster = Raycaster(world)
         rng = np.random.default_rng(seed + 1)  # both LiDARs draw their noise from one stream
         now = clock_now()
