@@ -135,20 +135,25 @@ def test_straight_line_needs_port_transit(agent):
 
 
 def test_driven_blind_even_the_straight_line_meets_the_port_rim(desc, world):
-    """The port is checked in 3D: a wheel has about 2 mm to spare in the round port, and the
-    reconfiguration to the straight line moves the base by more, so driving straight on after it
-    stops at the rim (the port-transit assistant lines the robot up: tests/test_port_transit_e2e.py).
-    The trapezoid is stopped at the wall face."""
-    def attempt(legs_deg, port_transit):
+    """The port is checked in 3D: a wheel has about 2 mm to spare in the round port, so the straight
+    line driven blind on the port's axis goes through, and 3 mm off it (what a slip or an unchecked
+    reconfiguration leaves) it stops at the rim (the port-transit assistant lines the robot up:
+    tests/test_port_transit_e2e.py). The trapezoid is stopped at the wall face."""
+    def attempt(legs_deg, port_transit, off_axis_m=0.0):
         clock = SimClock()
         sim = SimulatedMirrax(desc, world, clock.now)
         agent = Agent(desc, sim.robot, clock)
         assert reconfigure(agent, legs_deg, port_transit) == "accepted"
+        assert abs(sim.body.x[1] - world.start.y) < 0.002  # the reconfiguration kept the base still
+        sim.body.x[1] = world.start.y + off_axis_m
         drive(agent, (0.3, 0.0, 0.0), 12.0)  # 3.6 m: from the outer area through the 0.5 m wall
         return agent
 
-    line = attempt((90, -90), True)
     front = desc.geometry.l1 + desc.geometry.l3 + desc.geometry.wheel_width / 2
+    on_axis = attempt((90, -90), True)
+    assert truth(on_axis)[0] > 0.5 + front  # through the 0.5 m wall, its rear wheel past it
+    assert on_axis._collision == []
+    line = attempt((90, -90), True, off_axis_m=0.003)
     assert -front - 0.01 < truth(line)[0] < 0.5 - front  # its front wheel at the port, not through it
     assert line._collision == ["port_wall"]
     trapezoid = attempt((70, -70), False)

@@ -136,3 +136,25 @@ def test_through_the_port_with_slipping_wheels_the_estimate_stays_true(desc, wor
     err = np.hypot(*(est[:, :2] - truth[:, :2]).T)
     assert err.max() < 0.06, err.max()
     assert status.localization in ("tracking", "odometry") and status.pose_std_m < 0.05
+
+
+def test_odometry_takes_the_legs_motion_from_their_angles_and_the_first_reading_as_where_they_are(desc):
+    """The legs turn the wheels about their joints over a step by how far they moved, which the
+    encoders give exactly; the first reading only says where they are (the start's legs are a
+    guess on hardware), so a robot switched on with its legs folded does not jump."""
+    from robot_agent.agent.odometry import WheelOdometry
+    from robot_agent.model.kinematics import KinematicParams, actuation_matrix
+
+    kp = KinematicParams.from_description(desc)
+    odo = WheelOdometry(kp, np.zeros(5))
+    folded = np.array([1.2, -0.7])
+    odo.update(0.01, np.zeros(4), folded, np.zeros(2))
+    assert np.array_equal(odo.x, [0.0, 0.0, 0.0, *folded])  # no jump from the guess
+    # the legs move 0.01 rad in a step while the rate read at its end says 2 rad/s: the wheels that
+    # compensated exactly for the 0.01 rad leave the base where it was
+    step = np.array([0.01, -0.01])
+    mid = np.concatenate([np.zeros(3), folded + step / 2])
+    wheels = actuation_matrix(kp, mid)[:4] @ np.concatenate([np.zeros(3), step / 0.01])
+    odo.update(0.01, wheels, folded + step, np.array([2.0, -2.0]))
+    assert np.abs(odo.x[:3]).max() < 1e-12
+    assert np.allclose(odo.x[3:], folded + step)

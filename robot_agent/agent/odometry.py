@@ -20,11 +20,18 @@ class WheelOdometry:
         self.x = np.array(start, dtype=float)
         self.velocity = np.zeros(5)  # x' in F_I
         self.residual = 0.0
+        self._legs_read = False  # the start's leg angles are a guess until the first reading
 
     def update(self, dt: float, wheel_rates: np.ndarray, leg_angles: np.ndarray, leg_rates: np.ndarray) -> np.ndarray:
-        u = np.concatenate([np.asarray(wheel_rates, float), np.asarray(leg_rates, float)])
+        legs = np.asarray(leg_angles, float)
+        # The legs' motion since the last update from their encoders, not the rate read at its end:
+        # that moved the wheels about the joints over the step (as in robot_agent.sim.body).
+        moved = dt > 0 and self._legs_read
+        leg_step = (legs - self.x[3:]) / dt if moved else np.asarray(leg_rates, float)
+        self._legs_read = True
+        u = np.concatenate([np.asarray(wheel_rates, float), leg_step])
         mid = self.x.copy()
-        mid[3:] = (self.x[3:] + np.asarray(leg_angles)) / 2
+        mid[3:] = (self.x[3:] + legs) / 2
         xdot, self.residual = forward_map_least_squares(actuation_matrix(self.kp, mid), u)
         self.x[:3] += xdot[:3] * dt
         self.x[2] = math.remainder(self.x[2], math.tau)

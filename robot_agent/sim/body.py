@@ -165,7 +165,9 @@ class SimulatedBody:
         if self.slip.slip or self.slip.noise:
             w = w * (1.0 - self.slip.slip) + self.rng.normal(0.0, 1.0, 4) * self.slip.noise * np.abs(w)
         legs = np.asarray(leg_angles, dtype=float)
-        leg_step = np.asarray(leg_rates, dtype=float)
+        # The legs' motion over this step, not their rate at its end: a servo read at the end of the
+        # tick is a step ahead of what moved the wheels about their joints (it shows with fast servos).
+        leg_step = (legs - self.x[3:]) / dt if dt > 0 else np.asarray(leg_rates, dtype=float)
         u = np.concatenate([w, leg_step])
         # Mid-point configuration: the Jacobian changes with theta and the legs during the step.
         mid = self.x.copy()
