@@ -33,7 +33,6 @@ import dataclasses
 import math
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,77 +40,23 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from robot_agent.control.feedback import FeedbackController  # noqa: E402
-from robot_agent.control.trajectory import TrajectoryConfig, plan_trajectory  # noqa: E402
 from robot_agent.description import RobotDescription, load_description  # noqa: E402
 from robot_agent.model.geometry import counter_mass_per_leg  # noqa: E402
 from robot_agent.model.traction import TractionParams  # noqa: E402
-from robot_agent.model.trajectory_metrics import absolute_trajectory_error  # noqa: E402
-from robot_agent.servos.dynamixel.servo_model import TIME_CONSTANT_S, relax  # noqa: E402
-from robot_agent.sim.body import SimulatedBody, TractionOptions  # noqa: E402
+from robot_agent.sim.body import TractionOptions  # noqa: E402
+from robot_agent.sim.tracking_run import TrackingRun, track_waypoints  # noqa: E402
 
 DEG = math.pi / 180
-SETTLE_S = 1.0  # the run goes on this long after the trajectory's end
-
-
-@dataclass(frozen=True)
-class Run:
-    """One simulated run, sampled every control tick (after the body's step)."""
-
-    poses: np.ndarray  # (n, 5) true x
-    reference: np.ndarray  # (n, 5) x_d at the same instants
-    roll: np.ndarray  # (n,) rad
-    slips: np.ndarray  # (n, 4) m/s
-    rolled_over: bool
-
-    @property
-    def ate(self) -> float:
-        return absolute_trajectory_error(self.poses, self.reference)
-
-    @property
-    def max_error(self) -> float:
-        return float(np.hypot(*(self.poses[:, :2] - self.reference[:, :2]).T).max())
-
-    @property
-    def end_error(self) -> float:
-        return float(np.hypot(*(self.poses[-1, :2] - self.reference[-1, :2])))
-
-    @property
-    def end_heading(self) -> float:
-        return math.remainder(float(self.poses[-1, 2] - self.reference[-1, 2]), math.tau)
-
-    @property
-    def max_slip(self) -> float:
-        return float(np.abs(self.slips).max())
 
 
 def drive(desc: RobotDescription, legs_deg: tuple[float, float], waypoints: list[tuple[float, float, float]], *,
           closed: bool = True, counter_mass_kg: float = 0.0, payload_kg: float = 0.0, lift_rad: float = 0.0,
-          params: TractionParams | None = None) -> Run:
+          params: TractionParams | None = None) -> TrackingRun:
     """Track (x, y, theta) waypoints at fixed legs with the body's traction model (module docstring)."""
-    phi = np.array([legs_deg[0] * DEG, legs_deg[1] * DEG])
-    waypoints_5d = [[x, y, th, phi[0], phi[1]] for x, y, th in waypoints]
-    traj = plan_trajectory(waypoints_5d, TrajectoryConfig.from_description(desc))
-    ctrl = FeedbackController.from_description(desc)
-    if not closed:
-        ctrl = FeedbackController(ctrl.model, (0.0, 0.0, 0.0, *ctrl.kp[3:]), ctrl.u_lim)
     options = TractionOptions.from_description(desc, payload_kg=payload_kg, counter_mass_kg=counter_mass_kg)
     if params is not None:
         options = dataclasses.replace(options, params=params)
-    body = SimulatedBody(desc, np.array(waypoints_5d[0]), traction=options, arm_lift=lambda: lift_rad)
-    dt = 1.0 / desc.control.rate_hz
-    rates = np.zeros(4)
-    poses, refs, rolls, slips = [], [], [], []
-    for k in range(round((traj.duration + SETTLE_S) / dt)):
-        x_d, xdot_d = traj.sample(k * dt)
-        goals = ctrl.tick(body.x, x_d, xdot_d).u[:4]
-        rates = np.array([relax(v, g, TIME_CONSTANT_S, dt)[0] for v, g in zip(rates, goals, strict=True)])
-        body.step(dt, rates, phi, np.zeros(2))
-        poses.append(body.pose())
-        refs.append(traj.sample((k + 1) * dt)[0])
-        rolls.append(body.roll)
-        slips.append(body.wheel_slips)
-    return Run(np.array(poses), np.array(refs), np.array(rolls), np.array(slips), body.rolled_over)
+    return track_waypoints(desc, legs_deg, waypoints, traction=options, closed=closed, lift_rad=lift_rad)
 
 
 def square(side: float, clockwise: bool) -> list[tuple[float, float, float]]:

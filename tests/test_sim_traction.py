@@ -26,43 +26,17 @@ from mirrax.commands import CommandError
 from mirrax.commands.agent import build_agent
 from robot_agent.agent.clock import SimClock
 from robot_agent.agent.simulated import SimulatedMirrax
-from robot_agent.control.feedback import FeedbackController
-from robot_agent.control.trajectory import TrajectoryConfig, plan_trajectory
 from robot_agent.model.geometry import counter_mass_per_leg
 from robot_agent.model.traction import RollState
-from robot_agent.servos.dynamixel.servo_model import TIME_CONSTANT_S, relax
 from robot_agent.sim.body import SimulatedBody, TractionOptions
+from robot_agent.sim.tracking_run import TrackingRun, track_waypoints
 
 DEG = math.pi / 180
 
 
-@dataclasses.dataclass
-class Track:
-    poses: np.ndarray
-    roll: np.ndarray
-    rolled_over: bool
-
-
-def track(desc, legs, waypoints, *, traction=None, closed=True, lift=0.0) -> Track:
+def track(desc, legs, waypoints, *, traction=None, closed=True, lift=0.0) -> TrackingRun:
     """Drive (x, y, theta) waypoints by the feedback law at fixed legs (deg)."""
-    wp = [[x, y, th, legs[0] * DEG, legs[1] * DEG] for x, y, th in waypoints]
-    traj = plan_trajectory(wp, TrajectoryConfig.from_description(desc))
-    ctrl = FeedbackController.from_description(desc)
-    if not closed:
-        ctrl = FeedbackController(ctrl.model, (0.0, 0.0, 0.0, *ctrl.kp[3:]), ctrl.u_lim)
-    body = SimulatedBody(desc, np.array(wp[0]), traction=traction, arm_lift=lambda: lift)
-    dt = 1.0 / desc.control.rate_hz
-    rates = np.zeros(6)
-    poses, roll = [], []
-    for k in range(round((traj.duration + 1.0) / dt)):
-        x_d, xdot_d = traj.sample(k * dt)
-        goals = ctrl.tick(body.x, x_d, xdot_d).u
-        rates = np.array([relax(v, g, TIME_CONSTANT_S, dt)[0] for v, g in zip(rates, goals, strict=True)])
-        legs_now = body.x[3:] + rates[4:] * dt
-        body.step(dt, rates[:4], legs_now, rates[4:])
-        poses.append(body.pose())
-        roll.append(body.roll)
-    return Track(np.array(poses), np.array(roll), body.rolled_over)
+    return track_waypoints(desc, legs, waypoints, traction=traction, closed=closed, lift_rad=lift)
 
 
 def traction(desc, **kw) -> TractionOptions:
