@@ -22,7 +22,7 @@ from groundstation.overlays import outline_segments, yaw_wxyz
 from groundstation.presets import DRIVE_LIMITS, LEG_PRESETS, PRESETS_BY_LABEL, needs_port_transit
 from groundstation.scene import joint_cfg, load_urdf
 from groundstation.views import ViewPanel
-from robot_agent.model.report import ConfigurationError, model_report
+from robot_agent.model.report import ConfigurationError, ModelReport, model_report
 from robot_agent.wire import messages as m
 
 if TYPE_CHECKING:
@@ -41,6 +41,15 @@ TRANSIT_STOP = "End port transit"
 def _deg(r: float) -> float:
     return math.degrees(r)
 
+
+
+def balance_line(r: ModelReport) -> str:
+    """The paper's mass balance at the target, as the model answers it."""
+    if r.counter_mass_status == "balanced":
+        return f"balanced: the CoM is {r.counter_mass_residual_m * 1000:.0f} mm from the geometric centre"
+    if r.counter_mass_status == "needs_mass":
+        return f"counter-mass to balance: **{r.counter_mass_per_leg_kg:.1f} kg** per leg"
+    return "equal counter-masses cannot balance it here"
 
 class ClientPanel:
     def __init__(self, app: StationApp, client: viser.ClientHandle) -> None:
@@ -352,7 +361,8 @@ class ClientPanel:
             f"footprint width **{r.footprint_width_m * 1000:.0f} mm** ({fits} a 150 mm port)  \n"
             f"GSI **{r.gsi['1234']:.3f}** (min 3-wheel {r.gsi_min:.3f})  \n"
             f"|det| min **{r.det_min:.3f}**, max {r.det_max:.3f}  \n"
-            f"support margin **{r.support_margin_m * 1000:.0f} mm**"
+            f"support margin **{r.support_margin_m * 1000:.0f} mm**  \n"
+            f"{balance_line(r)}"
             + ("  \n" + "  \n".join(warn) if warn else "")
         )
         self.update_ghost(self.app.link.snapshot().pose, self.app.scene_view.drawn_joints)

@@ -94,3 +94,15 @@ def test_presets_are_within_the_joint_limits_and_only_the_straight_line_needs_po
         phi1, phi2 = math.radians(p.phi1_deg), math.radians(p.phi2_deg)
         assert desc.limits.legs[0].contains(phi1) and desc.limits.legs[1].contains(phi2), p
         assert needs_port_transit(desc, phi1, phi2) == (p.label == "Straight"), p
+
+
+def test_the_leg_preview_says_how_the_target_balances(desc):
+    from groundstation.panel import balance_line
+    from robot_agent.model.report import model_report
+
+    def line(phi1_deg, phi2_deg):
+        return balance_line(model_report(desc, math.radians(phi1_deg), math.radians(phi2_deg)))
+
+    assert line(0, 0) == "counter-mass to balance: **3.0 kg** per leg"  # SPEC section 4: about 3.0 kg
+    assert line(70, -110) == "balanced: the CoM is 4 mm from the geometric centre"  # the Z
+    assert line(90, -90) == "equal counter-masses cannot balance it here"  # the wheels in one line
