@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
-from mirrax.commands import CommandError
+from mirrax.commands import CommandError, SignalStop
 from robot_agent.wire.messages import POSE_SOURCES
 
 
@@ -196,9 +194,7 @@ def run(args: argparse.Namespace) -> int:
     except (SessionError, ValueError) as exc:
         raise CommandError(str(exc).splitlines()[0]) from None
     agent = build_agent(args, wire)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = SignalStop().install()
     agent.start()
     listen, connect = effective_endpoints(options)  # a --zenoh-config file's, where it sets them
     where = ", ".join(listen or connect)

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
-from mirrax.commands import CommandError
+from mirrax.commands import CommandError, SignalStop
 from mirrax.commands.agent import add_zenoh_arguments, say_waiting, zenoh_options
 
 
@@ -92,9 +90,7 @@ def record(args: argparse.Namespace) -> int:
         bus.close()
         raise CommandError(f"cannot record: {exc}") from None
     live = NamespaceRecorder(bus.session, args.ns, recorder)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = SignalStop().install()
     print(f"mirrax record: {args.ns}/** -> {recorder.path}" + ("" if urdf else " (no robot_description yet)"),
           file=sys.stderr, flush=True)
     t0 = time.monotonic()

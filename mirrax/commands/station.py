@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from mirrax.commands import CommandError
+from mirrax.commands import CommandError, SignalStop
 from mirrax.commands.agent import add_zenoh_arguments, say_waiting, zenoh_options
 
 
@@ -157,16 +155,13 @@ def stop_station(link, app, recording) -> None:
 POLL_S = 0.5  # how soon a watched condition (e.g. the demo's agent died) is noticed
 
 
-def stop_on_signals() -> threading.Event:
-    """From now on SIGINT and SIGTERM set the event returned. Call it before printing the URL: a
+def stop_on_signals() -> SignalStop:
+    """From now on SIGINT and SIGTERM set the stop returned. Call it before printing the URL: a
     client told the URL may signal at once, and before the handler is in, a SIGTERM kills."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
+    return SignalStop().install()
 
 
-def wait_for_signal(stop: threading.Event, duration: float | None = None, *,
+def wait_for_signal(stop: SignalStop, duration: float | None = None, *,
                     until: Callable[[], bool] | None = None) -> bool:
     """Wait for ``stop`` (:func:`stop_on_signals`) or ``duration`` seconds: True. False as soon as
     ``until()`` holds."""
