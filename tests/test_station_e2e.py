@@ -81,12 +81,13 @@ def test_leg_change_while_driving_is_refused_and_shown(pilot, robot):
     pilot.get_by_role("tab", name="Legs").click()
     pilot.get_by_role("button", name="Trapezoid", exact=True).click()
     pilot.get_by_role("button", name="Apply legs", exact=True).click()
-    wait_until(lambda: any(o.startswith("refused") for o in robot.outcomes("cmd_legs")), 5,
+    # three clicks in a software-rendered page: seconds on a loaded machine (not a safety figure)
+    wait_until(lambda: any(o.startswith("refused") for o in robot.outcomes("cmd_legs")), 30,
                "the agent to refuse cmd_legs while driving")
     refusal = next(o for o in robot.outcomes("cmd_legs") if o.startswith("refused"))
     assert "move" in refusal or "stationary" in refusal, refusal
     # The operator sees why: the refusal text in a notification.
-    pilot.get_by_text(refusal[:40], exact=False).first.wait_for(timeout=5_000)
+    pilot.get_by_text(refusal[:40], exact=False).first.wait_for(timeout=30_000)
     assert abs(robot.leg("leg_1")) < 2 * DEG, "the legs must not have moved"
 
 
@@ -123,7 +124,7 @@ def test_stop_stops_the_robot_and_latches(pilot, robot):
     pilot.get_by_role("button", name="SOFTWARE STOP", exact=True).click()
     wait_until(lambda: robot.status.estop, 3, "status estop true")
     wait_until(lambda: robot.speed() < 0.01, 3, "odom speed ~0 after STOP")
-    pilot.get_by_text("SOFTWARE STOP LATCHED").first.wait_for(timeout=5_000)
+    pilot.get_by_text("SOFTWARE STOP LATCHED").first.wait_for(timeout=30_000)  # the robot's stop is timed above
     assert not pilot.get_by_label("Drive enabled").is_checked(), "STOP must untick drive"
     # Reset is explicit, and nothing restarts by itself.
     pilot.get_by_role("button", name="Release stop", exact=True).click()
@@ -140,7 +141,7 @@ def test_a_second_browser_cannot_drive(browser, demo, pilot, robot):
         assert observer.get_by_role("button", name="Take control", exact=True).is_disabled()
         assert observer.get_by_label("Drive enabled").is_disabled()
         assert observer.get_by_label("vx (m/s)").is_disabled()
-        observer.get_by_text("OBSERVER", exact=False).first.wait_for(timeout=5_000)
+        observer.get_by_text("OBSERVER", exact=False).first.wait_for(timeout=30_000)
         x0 = robot.pose()[0]
         # A tampered browser that re-enables its controls still cannot drive: the server checks
         # the pilot lock on every command.
