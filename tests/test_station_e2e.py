@@ -82,8 +82,14 @@ def test_leg_change_while_driving_is_refused_and_shown(pilot, robot):
     pilot.get_by_role("button", name="Trapezoid", exact=True).click()
     pilot.get_by_role("button", name="Apply legs", exact=True).click()
     # three clicks in a software-rendered page: seconds on a loaded machine (not a safety figure)
-    wait_until(lambda: any(o.startswith("refused") for o in robot.outcomes("cmd_legs")), 30,
-               "the agent to refuse cmd_legs while driving")
+    try:
+        wait_until(lambda: any(o.startswith("refused") for o in robot.outcomes("cmd_legs")), 30,
+                   "the agent to refuse cmd_legs while driving")
+    except AssertionError as exc:  # say what the robot did instead (seen once under load)
+        s = robot.status
+        raise AssertionError(f"{exc}; cmd_legs outcomes {robot.outcomes('cmd_legs')}, mode "
+                             f"{s.mode if s else None}, speed {robot.speed():.3f} m/s, "
+                             f"last {s.last_command if s else None}: {s.last_outcome if s else None}") from None
     refusal = next(o for o in robot.outcomes("cmd_legs") if o.startswith("refused"))
     assert "move" in refusal or "stationary" in refusal, refusal
     # The operator sees why: the refusal text in a notification.
