@@ -5,17 +5,20 @@ optionally through a symlink at a fixed path. The plumbing is the same for all o
 here: open the pty (raw), link its slave atomically (a symlink to a temporary name, then
 ``os.replace``, so a client never sees the link missing or half made; a path that exists and is not
 a symlink is never replaced), a wake pipe that interrupts the serving thread's ``select``, and on
-close the fds closed and the link removed if it still points at our pty.
+close the fds closed and the link removed if it still points at our pty. :class:`PtyServer` adds
+the serving thread's lifecycle for an emulator that serves only a pty.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import threading
 import tty
 from pathlib import Path
+from typing import Self
 
-__all__ = ["PtyEndpoint"]
+__all__ = ["PtyEndpoint", "PtyServer"]
 
 
 class PtyEndpoint:
@@ -94,3 +97,56 @@ class PtyEndpoint:
         if self.name is None:
             raise self.error(self.unopened)
         return self.name
+
+
+class PtyServer:
+    """An emulator that serves one pty from a thread: :meth:`start` opens the pty and runs
+    :meth:`_serve` until :meth:`stop` (which wakes it, joins it and closes the pty); a context
+    manager. A subclass calls ``super().__init__(endpoint, thread_name)`` and implements
+    :meth:`_serve`, which returns once :attr:`_stop` is set."""
+
+    def __init__(self, endpoint: PtyEndpoint, thread_name: str) -> None:
+        self._pty = endpoint
+        self._thread_name = thread_name
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    def _serve(self) -> None:
+        raise NotImplementedError
+
+    def start(self) -> Self:
+        if self._thread is not None:
+            return self
+        self._pty.open()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._serve, name=f"{self._thread_name} {self.port}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            self._stop.set()
+            self._pty.wake()
+            thread.join()
+        self._pty.close()
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def path(self) -> str:
+        """What a client should open: the link if there is one, else the pty slave."""
+        return self._pty.path
+
+    @property
+    def link(self) -> Path | None:
+        return self._pty.link
+
+    @property
+    def port(self) -> str | None:
+        """The pty slave's name (None before :meth:`start`)."""
+        return self._pty.name

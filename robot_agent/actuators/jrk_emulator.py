@@ -32,11 +32,10 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 from robot_agent.actuators import jrk_g2 as j
 from robot_agent.description import RobotDescription, load_description
-from robot_agent.emulated_pty import PtyEndpoint
+from robot_agent.emulated_pty import PtyEndpoint, PtyServer
 
 __all__ = ["UNCAPPED_SPEED_FACTOR", "EmulatorStats", "JrkEmulator", "JrkEmulatorError"]
 
@@ -61,7 +60,7 @@ class EmulatorStats:
     ignored: int = 0  # addressed to another device
 
 
-class JrkEmulator:
+class JrkEmulator(PtyServer):
     """Serve one Jrk G2 on a pty. Use as a context manager, or :meth:`start` / :meth:`stop`."""
 
     def __init__(
@@ -86,7 +85,7 @@ class JrkEmulator:
         self.speed_deg_s = speed_deg_s or UNCAPPED_SPEED_FACTOR * desc.limits.arm_lift_rate_deg
         self.baud = cfg.baud
         self.clock = clock
-        self._pty = PtyEndpoint(link, error=JrkEmulatorError)
+        super().__init__(PtyEndpoint(link, error=JrkEmulatorError), "jrk-emulator")
         self._lock = threading.RLock()
         self.elevation_deg = self.lo_deg if start_deg is None else start_deg
         self.target = round(self._counts(self.elevation_deg))
@@ -97,8 +96,6 @@ class JrkEmulator:
         self.stats = EmulatorStats()
         self._parser = j.CommandParser()
         self._last = clock()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
 
     # -- the lever ---------------------------------------------------------------------------------
 
@@ -217,16 +214,7 @@ class JrkEmulator:
             self.occurred = 0
         return reply
 
-    # -- lifecycle ---------------------------------------------------------------------------------
-
-    def start(self) -> JrkEmulator:
-        if self._thread is not None:
-            return self
-        self._pty.open()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name=f"jrk-emulator {self.port}", daemon=True)
-        self._thread.start()
-        return self
+    # -- serving (PtyServer starts and stops the thread) --------------------------------------------
 
     def _serve(self) -> None:
         while not self._stop.is_set():
@@ -246,31 +234,3 @@ class JrkEmulator:
             if reply:
                 with contextlib.suppress(OSError):
                     os.write(self._pty.master, reply)
-
-    def stop(self) -> None:
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            self._stop.set()
-            self._pty.wake()
-            thread.join()
-        self._pty.close()
-
-    def __enter__(self) -> JrkEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    @property
-    def path(self) -> str:
-        """What a client should open: the link if there is one, else the pty slave."""
-        return self._pty.path
-
-    @property
-    def link(self) -> Path | None:
-        return self._pty.link
-
-    @property
-    def port(self) -> str | None:
-        """The pty slave's name (None before :meth:`start`)."""
-        return self._pty.name

@@ -47,10 +47,9 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from robot_agent.description import RobotDescription, load_description
-from robot_agent.emulated_pty import PtyEndpoint
+from robot_agent.emulated_pty import PtyEndpoint, PtyServer
 from robot_agent.servos.bus import OperatingMode
 from robot_agent.servos.dynamixel.control_table import control_table_for
 from robot_agent.servos.dynamixel.emulated_servo import EmulatedServo, ServoSetup, WatchdogTrip
@@ -93,7 +92,7 @@ class EmulatorStats:
     by_instruction: dict[str, int] = field(default_factory=dict)
 
 
-class BusEmulator:
+class BusEmulator(PtyServer):
     """Serve XM430s on a pty. Use as a context manager, or :meth:`start` / :meth:`stop`.
 
     Test API: :meth:`servo`, :meth:`get` / :meth:`set` (registers, no checks),
@@ -137,7 +136,7 @@ class BusEmulator:
         self.clock = clock
         self.on_watchdog = on_watchdog
         self.trips: list[WatchdogTrip] = []
-        self._pty = PtyEndpoint(link, error=EmulatorError)
+        super().__init__(PtyEndpoint(link, error=EmulatorError), "dxl-emulator")
         self._lock = threading.RLock()
         ids = sorted(set(ids)) if ids is not None else [j.id for j in s.joints]
         self.servos: dict[int, EmulatedServo] = {}
@@ -155,47 +154,6 @@ class BusEmulator:
         self._parser = PacketParser()
         self._faults = ReplyFaults()
         self._last = clock()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-
-    # -- lifecycle -----------------------------------------------------------------------------
-
-    def start(self) -> BusEmulator:
-        if self._thread is not None:
-            return self
-        self._pty.open()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name=f"dxl-emulator {self.port}", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            self._stop.set()
-            self._pty.wake()
-            thread.join()
-        self._pty.close()
-
-    def __enter__(self) -> BusEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    @property
-    def path(self) -> str:
-        """What a client should open: the link if there is one, else the pty slave."""
-        return self._pty.path
-
-    @property
-    def link(self) -> Path | None:
-        return self._pty.link
-
-    @property
-    def port(self) -> str | None:
-        """The pty slave's name (None before :meth:`start`)."""
-        return self._pty.name
 
     # -- test API ------------------------------------------------------------------------------
 
